@@ -1,0 +1,383 @@
+r"""Brace–trunk contact energy (DESIGN.md §4.2 ``W_contact``, §4.3 φ_trunk).
+
+Signed distance that moves with the trunk
+-----------------------------------------
+Every tissue tet-mesh node ``i`` carries its rest signed distance ``φ_i`` to the rest skin
+(φ > 0 outside, φ < 0 inside, φ = 0 on the skin). For a point ``q`` inside a *deformed*
+tetrahedron with nodes ``x_0..x_3``::
+
+    T  = [x_1 - x_0, x_2 - x_0, x_3 - x_0]          (columns)
+    β  = T⁻¹ (q - x_0),   b = (1 - Σβ, β)           (barycentric coordinates)
+    φ(q; x) = Σ_a b_a φ_a = φ_0 + Δφ·β,   Δφ = (φ_1-φ_0, φ_2-φ_0, φ_3-φ_0)
+
+Outside every (candidate) tetrahedron there is no contact. φ is piecewise affine in ``q``
+and continuous across faces (shared face ⇒ same three nodal values, same linear
+interpolation), so W below is C¹ in q and in x, and C² away from φ = 0 and tet faces.
+
+Derivatives
+-----------
+Let ``∇b_a`` be the (spatial) gradient of ``b_a`` (rows of T⁻¹ for a = 1..3,
+``∇b_0 = -Σ_j ∇b_j``) and ``g = Σ_a φ_a ∇b_a = T⁻ᵀ Δφ``. Stack the 15 coordinates as
+slots ``z = (q, x_0, x_1, x_2, x_3)`` and define per slot the scalars and vectors::
+
+    s = (1, -b_0, -b_1, -b_2, -b_3),    m = (0, -∇b_0, -∇b_1, -∇b_2, -∇b_3).
+
+Since ``X bᵀ = q`` and ``Σ b = 1``: ``db_a = ∇b_a · (dq - Σ_c b_c dx_c)`` and
+``d∇b_a = -Σ_c ∇b_c (∇b_a · dx_c)`` (from ``X Gᵀ = I``, ``G 1 = 0``), hence
+
+    ∂φ/∂z_s        = s_s g                                   (J, 5×3)
+    ∂²φ/∂z_s∂z_t   = s_t g m_sᵀ + s_s m_t gᵀ                  (3×3 block (s, t))
+
+(the q–q block is zero: φ is affine in q; the node blocks are not zero).
+
+Energy per brace quadrature point k (weight w_k fixed on the reference brace)::
+
+    W_k = ½ k_c w_k neg(φ_k)²,   neg(r) = min(r, 0)
+    ∇W_k = k_c w_k φ_k J,        ∇²W_k = k_c w_k (J Jᵀ + φ_k ∇²φ)     (φ_k < 0)
+
+Reporting: pressure ``p_k = k_c |neg φ_k|`` (Pa), total force ``F = Σ w_k p_k`` (N).
+
+Tests: ``tests/test_contact.py``; notes and timing: ``docs/contact.md``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+__all__ = [
+    "rest_signed_distance",
+    "surface_layer_tets",
+    "TetLocator",
+    "contact_terms",
+    "barycentric_gradients",
+]
+
+
+# ---------------------------------------------------------------------------------------
+# Rest signed distance of the tissue nodes to the rest skin
+# ---------------------------------------------------------------------------------------
+
+def _closest_point_on_triangles(p, a, b, c):
+    """Closest point of p to triangles (a, b, c), all (N,3), vectorised Ericson (2005, §5.1.5).
+
+    Returns (closest (N,3), region (N,) int): 0 face, 1/2/3 vertex a/b/c, 4/5/6 edge ab/bc/ca.
+    Regions are tested in Ericson's order; the first that matches wins (``todo`` mask).
+    """
+    ab, ac, ap = b - a, c - a, p - a
+    bp, cp = p - b, p - c
+    d1 = np.einsum("ij,ij->i", ab, ap)
+    d2 = np.einsum("ij,ij->i", ac, ap)
+    d3 = np.einsum("ij,ij->i", ab, bp)
+    d4 = np.einsum("ij,ij->i", ac, bp)
+    d5 = np.einsum("ij,ij->i", ab, cp)
+    d6 = np.einsum("ij,ij->i", ac, cp)
+    vc = d1 * d4 - d3 * d2
+    vb = d5 * d2 - d1 * d6
+    va = d3 * d6 - d5 * d4
+
+    out = np.empty_like(p)
+    region = np.zeros(len(p), dtype=np.int64)
+    todo = np.ones(len(p), dtype=bool)
+
+    def take(mask, pts, code):
+        sel = todo & mask
+        out[sel] = pts[sel] if pts.ndim == 2 else pts
+        region[sel] = code
+        todo[sel] = False
+
+    with np.errstate(divide="ignore", invalid="ignore"):
+        take((d1 <= 0) & (d2 <= 0), a, 1)
+        take((d3 >= 0) & (d4 <= d3), b, 2)
+        v = d1 / (d1 - d3)
+        take((vc <= 0) & (d1 >= 0) & (d3 <= 0), a + v[:, None] * ab, 4)
+        take((d6 >= 0) & (d5 <= d6), c, 3)
+        w = d2 / (d2 - d6)
+        take((vb <= 0) & (d2 >= 0) & (d6 <= 0), a + w[:, None] * ac, 6)
+        w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        take((va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0), b + w[:, None] * (c - b), 5)
+        den = va + vb + vc
+        v, w = vb / den, vc / den
+        take(np.ones(len(p), dtype=bool), a + v[:, None] * ab + w[:, None] * ac, 0)
+    # A degenerate (zero-area) triangle can leave NaN in the face branch: push it away.
+    out[~np.isfinite(out).all(axis=1)] = np.inf
+    return out, region
+
+
+def rest_signed_distance(nodes, skin_vertices, skin_faces, *, tol=None, k0=16):
+    r"""Signed distance φ_i of each node to the closed rest skin, φ > 0 outside, < 0 inside.
+
+    ``|φ_i| = min_t dist(x_i, triangle_t)`` (exact point–triangle distance), sign from the
+    angle-weighted pseudo-normal of the closest feature (Bærentzen & Aanæs 2005), which is
+    exact for a closed, consistently oriented (outward) manifold skin::
+
+        sign φ_i = sign((x_i - c_i) · n_feature(c_i)),   c_i the closest skin point.
+
+    (``trimesh.proximity.signed_distance`` would do the same with the opposite sign, but it
+    needs ``rtree``, which is not a project dependency.)
+
+    Nodes within ``tol`` (default 1e-9 × skin bounding-box diagonal) of the skin get exactly
+    0 (nodes coinciding with skin vertices give exactly 0 anyway). All tissue nodes are inside
+    or on the skin, so small positive values (round-off) are clipped to 0; a node outside by
+    more than ``1e-6 × diagonal`` means the inputs do not match and raises ``ValueError``.
+
+    Candidate triangles come from a cKDTree of triangle centroids: a triangle with centroid
+    distance ``d_c`` and bounding radius ``r`` is at least ``d_c - r`` away, so a point is
+    resolved once its k-th centroid distance minus ``r_max`` exceeds the best distance;
+    otherwise k is escalated (exact, no per-point Python loop).
+    """
+    nodes = np.asarray(nodes, dtype=float)
+    V = np.asarray(skin_vertices, dtype=float)
+    F = np.asarray(skin_faces, dtype=np.int64)
+    n, nf = len(nodes), len(F)
+    diag = float(np.linalg.norm(V.max(0) - V.min(0)))
+    tol = 1e-9 * diag if tol is None else float(tol)
+
+    tri = V[F]                                           # (F,3,3)
+    cent = tri.mean(axis=1)
+    r_max = float(np.linalg.norm(tri - cent[:, None, :], axis=2).max())
+    tree = cKDTree(cent)
+
+    best_d = np.full(n, np.inf)
+    best_f = np.zeros(n, dtype=np.int64)
+    best_c = np.zeros((n, 3))
+    best_r = np.zeros(n, dtype=np.int64)
+    pending = np.arange(n)
+    k = min(k0, nf)
+    while pending.size:
+        dist, idx = tree.query(nodes[pending], k=k)
+        dist, idx = dist.reshape(len(pending), k), idx.reshape(len(pending), k)
+        P = np.repeat(nodes[pending], k, axis=0)
+        fi = idx.ravel()
+        cp, reg = _closest_point_on_triangles(P, tri[fi, 0], tri[fi, 1], tri[fi, 2])
+        dd = np.linalg.norm(P - cp, axis=1).reshape(len(pending), k)
+        j = np.argmin(dd, axis=1)                         # first minimum: deterministic
+        rows = np.arange(len(pending))
+        best_d[pending] = dd[rows, j]
+        flat = rows * k + j
+        best_f[pending], best_c[pending], best_r[pending] = fi[flat], cp[flat], reg[flat]
+        # Unqueried triangles are at least dist[:, -1] - r_max away.
+        done = (k >= nf) | (dist[:, -1] - r_max >= best_d[pending])
+        pending = pending[~done]
+        k = min(4 * k, nf)
+
+    # Angle-weighted pseudo-normals of faces, edges and vertices of the skin.
+    e01, e02 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    fn = np.cross(e01, e02)
+    fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
+    ang = np.empty((nf, 3))
+    for a in range(3):  # three corners, not a per-point loop
+        u = tri[:, (a + 1) % 3] - tri[:, a]
+        v = tri[:, (a + 2) % 3] - tri[:, a]
+        cosang = np.einsum("ij,ij->i", u, v) / np.maximum(
+            np.linalg.norm(u, axis=1) * np.linalg.norm(v, axis=1), 1e-300)
+        ang[:, a] = np.arccos(np.clip(cosang, -1.0, 1.0))
+    vn = np.zeros((len(V), 3))
+    np.add.at(vn, F.ravel(), (ang[:, :, None] * fn[:, None, :]).reshape(-1, 3))
+    # Edges of local index (ab, bc, ca) = region codes 4, 5, 6.
+    loc_edges = np.stack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]], axis=1)  # (F,3,2)
+    _, edge_id = np.unique(np.sort(loc_edges.reshape(-1, 2), axis=1), axis=0,
+                           return_inverse=True)
+    edge_id = edge_id.reshape(nf, 3)
+    en = np.zeros((edge_id.max() + 1, 3))
+    np.add.at(en, edge_id.ravel(), np.repeat(fn, 3, axis=0))
+
+    normal = fn[best_f].copy()
+    isv = (best_r >= 1) & (best_r <= 3)
+    normal[isv] = vn[F[best_f[isv], best_r[isv] - 1]]
+    ise = best_r >= 4
+    normal[ise] = en[edge_id[best_f[ise], best_r[ise] - 4]]
+    side = np.einsum("ij,ij->i", nodes - best_c, normal)
+    phi = np.where(side > 0, best_d, -best_d)
+
+    phi[np.abs(phi) <= tol] = 0.0
+    if np.any(phi > 1e-6 * diag):
+        bad = int(np.argmax(phi))
+        raise ValueError(
+            f"node {bad} is outside the skin by {phi[bad]:.3g} m: tissue nodes must be inside "
+            "or on the skin (wrong skin, or inward-oriented faces?)")
+    return np.minimum(phi, 0.0)
+
+
+def surface_layer_tets(tets, phi, depth_m):
+    """Indices (sorted) of tets with at least one node within ``depth_m`` of the skin.
+
+    ``min_a |φ_a| ≤ depth_m`` with φ ≤ 0 inside, i.e. ``max_a φ_a ≥ -depth_m``. A brace point
+    at depth d (φ = -d) lies in a tet whose shallowest node is at most d + (tet size) deep,
+    so choose ``depth_m`` ≥ max expected indentation + one element size.
+    """
+    tets = np.asarray(tets, dtype=np.int64)
+    return np.flatnonzero(np.asarray(phi)[tets].max(axis=1) >= -float(depth_m))
+
+
+# ---------------------------------------------------------------------------------------
+# Barycentric machinery
+# ---------------------------------------------------------------------------------------
+
+def barycentric_gradients(X):
+    """For tets X (N,4,3): rows of T⁻¹ as G (N,4,3) with G[:, a] = ∇b_a, and det T (N,).
+
+    ``T⁻¹`` rows via cross products (no batched solve, so a degenerate tet gives inf/NaN
+    that the containment test rejects instead of an exception)::
+
+        ∇b_1 = (e_2 × e_3)/det,  ∇b_2 = (e_3 × e_1)/det,  ∇b_3 = (e_1 × e_2)/det,
+        ∇b_0 = -(∇b_1 + ∇b_2 + ∇b_3),   det = e_1 · (e_2 × e_3),  e_j = x_j - x_0.
+    """
+    e1, e2, e3 = X[:, 1] - X[:, 0], X[:, 2] - X[:, 0], X[:, 3] - X[:, 0]
+    c23, c31, c12 = np.cross(e2, e3), np.cross(e3, e1), np.cross(e1, e2)
+    det = np.einsum("ij,ij->i", e1, c23)
+    G = np.empty(X.shape)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / det
+        G[:, 1] = c23 * inv[:, None]
+        G[:, 2] = c31 * inv[:, None]
+        G[:, 3] = c12 * inv[:, None]
+    G[:, 0] = -(G[:, 1] + G[:, 2] + G[:, 3])
+    return G, det
+
+
+def _bary(G, x0, q):
+    """b (N,4) of points q (N,3) from G (N,4,3) and node 0 x0 (N,3): b_j = ∇b_j·(q - x_0)."""
+    beta = np.einsum("nji,ni->nj", G[:, 1:], q - x0)
+    return np.concatenate([1.0 - beta.sum(axis=1, keepdims=True), beta], axis=1)
+
+
+class TetLocator:
+    """Point location in the deformed candidate tets (broad + narrow phase).
+
+    Built once from ``tets (m,4)`` and ``candidate_tets`` (global tet indices; None = all).
+    ``locate`` rebuilds a cKDTree of the deformed candidate centroids (cheap, O(m log m)),
+    then per query point:
+
+    * broad phase: neighbours are searched only within ``R`` = max distance from a candidate
+      centroid to its own nodes (any point inside tet t satisfies ``|q - c_t| ≤ R_t ≤ R``);
+      a point with no centroid within R cannot be inside and is skipped (−1);
+    * narrow phase: k nearest centroids (k = ``k0``, then ×4 only for the points not yet found
+      whose k-th neighbour is still within R, up to all candidates), vectorised barycentric
+      test ``min_a b_a ≥ -tol``. This is exact: every candidate within R is eventually tested.
+    * choice: among containing tets the one with the largest ``min_a b_a`` (most interior),
+      ties to the smallest global tet index — deterministic.
+    """
+
+    def __init__(self, tets, candidate_tets=None, *, k0=16, tol=1e-9):
+        self.tets = np.ascontiguousarray(tets, dtype=np.int64)
+        if candidate_tets is None:
+            candidate_tets = np.arange(len(self.tets))
+        self.candidates = np.unique(np.asarray(candidate_tets, dtype=np.int64))
+        self.k0 = int(k0)
+        self.tol = float(tol)
+
+    def locate(self, x_nodes, q):
+        """Return (tet_index (nq,) global index or −1, bary (nq,4); zeros where −1)."""
+        q = np.asarray(q, dtype=float).reshape(-1, 3)
+        nq, mc = len(q), len(self.candidates)
+        tet_index = np.full(nq, -1, dtype=np.int64)
+        bary = np.zeros((nq, 4))
+        if nq == 0 or mc == 0:
+            return tet_index, bary
+
+        X = np.asarray(x_nodes, dtype=float)[self.tets[self.candidates]]   # (mc,4,3)
+        cent = X.mean(axis=1)
+        R = float(np.linalg.norm(X - cent[:, None, :], axis=2).max())
+        R = R * (1.0 + 1e-9) + 1e-15      # round-off slack: never miss a containing tet
+        G, _ = barycentric_gradients(X)
+        # One padding row (index mc, what cKDTree returns for "no neighbour") that never
+        # contains anything, so that the narrow phase needs no masking of missing neighbours.
+        G = np.concatenate([G, np.full((1, 4, 3), np.nan)])
+        X0 = np.concatenate([X[:, 0], np.zeros((1, 3))])
+        gidx = np.concatenate([self.candidates, [np.iinfo(np.int64).max]])
+        tree = cKDTree(cent)
+
+        pending = np.arange(nq)
+        k = min(self.k0, mc)
+        while pending.size:
+            dist, idx = tree.query(q[pending], k=k, distance_upper_bound=R)
+            dist, idx = dist.reshape(len(pending), k), idx.reshape(len(pending), k)
+            qq = np.repeat(q[pending], k, axis=0)
+            b = _bary(G[idx.ravel()], X0[idx.ravel()], qq).reshape(len(pending), k, 4)
+            with np.errstate(invalid="ignore"):
+                minb = b.min(axis=2)
+                score = np.where(minb >= -self.tol, minb, -np.inf)   # NaN → not inside
+            best = score.max(axis=1)
+            found = np.isfinite(best)
+            # Tie-break on the smallest global tet index among the best-scoring candidates.
+            gi = np.where(score == best[:, None], gidx[idx], np.iinfo(np.int64).max)
+            j = np.argmin(gi, axis=1)
+            rows = np.flatnonzero(found)
+            tet_index[pending[rows]] = gidx[idx[rows, j[rows]]]
+            bary[pending[rows]] = b[rows, j[rows]]
+            # Not found and the k-th neighbour still within R: more candidates to test.
+            more = ~found & np.isfinite(dist[:, -1]) & (k < mc)
+            pending = pending[more]
+            k = min(4 * k, mc)
+        return tet_index, bary
+
+
+# ---------------------------------------------------------------------------------------
+# Contact energy, gradient and Hessian
+# ---------------------------------------------------------------------------------------
+
+def contact_terms(q, weights, x_nodes, tets, phi, tet_index, k_c, hessian=False):
+    r"""Contact energy ``Σ_k ½ k_c w_k neg(φ(q_k; x))²`` and its exact derivatives.
+
+    φ is evaluated in the tet ``tet_index[k]`` given by the caller (from ``TetLocator``),
+    and the derivatives are those of exactly that value (same tet, same barycentrics, affine
+    extension if the point has drifted slightly out of it since locating). Points with
+    ``tet_index < 0`` have no contact.
+
+    Returns a dict:
+      ``active (na,)``   indices into q with a tet and φ < 0
+      ``tets (na,4)``    node indices of their tets
+      ``energy``         float, total W
+      ``phi (nq,)``      φ(q_k), ``np.inf`` where no tet
+      ``pressure (nq,)`` k_c |neg φ_k| (Pa), 0 where inactive
+      ``total_force``    Σ_k w_k p_k (N)
+      ``grad (na,5,3)``  ∂W_k/∂(q, x_t0, x_t1, x_t2, x_t3) = k_c w_k φ_k s ⊗ g
+      ``H (na,15,15)``   (hessian=True) k_c w_k (J Jᵀ + φ_k ∇²φ), ∇²φ as in the module doc.
+    """
+    q = np.asarray(q, dtype=float).reshape(-1, 3)
+    w = np.asarray(weights, dtype=float).reshape(-1)
+    x_nodes = np.asarray(x_nodes, dtype=float)
+    tets = np.asarray(tets, dtype=np.int64)
+    phi_n = np.asarray(phi, dtype=float)
+    tet_index = np.asarray(tet_index, dtype=np.int64).reshape(-1)
+    nq = len(q)
+
+    phi_q = np.full(nq, np.inf)
+    found = np.flatnonzero(tet_index >= 0)
+    T_f = tets[tet_index[found]]
+    X = x_nodes[T_f]
+    G, _ = barycentric_gradients(X)
+    b = _bary(G, X[:, 0], q[found])
+    phi_q[found] = np.einsum("na,na->n", b, phi_n[T_f])
+
+    sel = phi_q[found] < 0.0
+    active = found[sel]
+    T_a, G, b = T_f[sel], G[sel], b[sel]
+    ph = phi_q[active]
+    kw = float(k_c) * w[active]
+
+    pressure = np.zeros(nq)
+    pressure[active] = -float(k_c) * ph
+    out = {
+        "active": active,
+        "tets": T_a,
+        "energy": float(0.5 * np.sum(kw * ph * ph)),
+        "phi": phi_q,
+        "pressure": pressure,
+        "total_force": float(np.sum(w[active] * pressure[active])),
+    }
+
+    g = np.einsum("na,nai->ni", phi_n[T_a], G)                    # ∂φ/∂q = T⁻ᵀΔφ
+    s = np.concatenate([np.ones((len(active), 1)), -b], axis=1)     # (na,5)
+    J = s[:, :, None] * g[:, None, :]                               # ∂φ/∂z  (na,5,3)
+    out["grad"] = (kw * ph)[:, None, None] * J
+    if hessian:
+        m = np.concatenate([np.zeros((len(active), 1, 3)), -G], axis=1)   # (na,5,3)
+        # ∂²φ/∂z_s,i ∂z_t,j = s_t g_i m_s,j + s_s m_t,i g_j
+        A = np.einsum("nt,ni,nsj->nsitj", s, g, m)
+        Hphi = A + A.transpose(0, 3, 4, 1, 2)
+        JJ = np.einsum("nsi,ntj->nsitj", J, J)
+        H = kw[:, None, None, None, None] * (JJ + ph[:, None, None, None, None] * Hphi)
+        out["H"] = H.reshape(len(active), 15, 15)
+    return out

@@ -1,0 +1,166 @@
+"""6-DoF compliant joints between rigid bones a and b, in point space.
+
+Each joint has 8 slots (world 3-vectors), element vector of 24 in slot-major order 3*slot+coord::
+
+    slot  0    1    2    3    4    5    6    7
+          pa   pb   ua0  ua1  ua2  ub0  ub1  ub2
+
+pa, pb: the joint anchor carried by bone a and by bone b (equal at rest); ua_i, ub_i: the joint
+frame axes carried by bone a and by bone b (equal at rest).  Energy::
+
+    W = ½ Σ_i kt_i ((pa − pb)·ub_i)² + ½ Σ_i kr_i θ_i²,
+
+    θ_i = atan2(s_i, c_i),  s_i = ½ (ua_j·ub_k − ua_k·ub_j),  c_i = ½ (ua_j·ub_j + ua_k·ub_k),
+
+(i, j, k) cyclic.  If ua = R_i(φ) ub (frame a rotated by φ about axis i relative to frame b) then
+s_i = sin φ, c_i = cos φ and θ_i = φ exactly, the other two angles are 0; for a general small
+relative rotation θ equals the rotation vector (in the joint frame) to first order.  For any
+relative rotation of total angle α < 90°, c_i ≥ cos α > 0, so θ_i is smooth there (no log map,
+no branch).  Rest (pa = pb, ua = ub) has zero energy and zero force.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["angle_derivatives", "joint_angles", "joint_displacement", "joint_terms"]
+
+_CYCLIC = ((0, 1, 2), (1, 2, 0), (2, 0, 1))
+
+
+def _const_hessians():
+    """Constant Hessians of s_i and c_i w.r.t. the 18-vector (ua0, ua1, ua2, ub0, ub1, ub2).
+
+    s_i, c_i are bilinear in (ua, ub), so their second derivatives are constant:
+    ∂²s_i/∂ua_j∂ub_k = ½ I, ∂²s_i/∂ua_k∂ub_j = −½ I;  ∂²c_i/∂ua_j∂ub_j = ∂²c_i/∂ua_k∂ub_k = ½ I.
+    """
+    Hs = np.zeros((3, 6, 3, 6, 3))
+    Hc = np.zeros((3, 6, 3, 6, 3))
+    half = 0.5 * np.eye(3)
+    for i, j, k in _CYCLIC:
+        for (p, q, v) in ((j, 3 + k, 1.0), (k, 3 + j, -1.0)):
+            Hs[i, p, :, q, :] += v * half
+            Hs[i, q, :, p, :] += v * half
+        for (p, q) in ((j, 3 + j), (k, 3 + k)):
+            Hc[i, p, :, q, :] += half
+            Hc[i, q, :, p, :] += half
+    return Hs.reshape(3, 18, 18), Hc.reshape(3, 18, 18)
+
+
+_HS, _HC = _const_hessians()
+
+
+def angle_derivatives(ua, ub, order=2):
+    """Relative angles θ (n,3) and their derivatives w.r.t. (ua0, ua1, ua2, ub0, ub1, ub2).
+
+    θ_i = atan2(s_i, c_i), r² = s_i² + c_i²;
+    ∇θ_i = (c ∇s − s ∇c) / r²;
+    ∇²θ_i = (c ∇²s − s ∇²c) / r² + [(s² − c²)(∇s ∇cᵀ + ∇c ∇sᵀ) − 2 s c (∇s ∇sᵀ − ∇c ∇cᵀ)] / r⁴.
+
+    Returns ``theta`` (order 0), ``(theta, dtheta (n,3,18))`` (order 1) or
+    ``(theta, dtheta, d2theta (n,3,18,18))`` (order 2); the 18 = 3*slot + coord over the six axis
+    slots.  ∇θ is undefined where s = c = 0, which needs a relative rotation ≥ 90°.
+    """
+    ua = np.asarray(ua, dtype=float)
+    ub = np.asarray(ub, dtype=float)
+    n = ua.shape[0]
+    # D[n, p, q] = ua_p · ub_q : every s_i and c_i is a combination of these nine dot products.
+    D = np.einsum("npx,nqx->npq", ua, ub)
+    s = np.empty((n, 3))
+    c = np.empty((n, 3))
+    for i, j, k in _CYCLIC:
+        s[:, i] = 0.5 * (D[:, j, k] - D[:, k, j])
+        c[:, i] = 0.5 * (D[:, j, j] + D[:, k, k])
+    theta = np.arctan2(s, c)
+    if order == 0:
+        return theta
+
+    gs = np.zeros((n, 3, 6, 3))
+    gc = np.zeros((n, 3, 6, 3))
+    for i, j, k in _CYCLIC:
+        gs[:, i, j] = 0.5 * ub[:, k]
+        gs[:, i, k] = -0.5 * ub[:, j]
+        gs[:, i, 3 + k] = 0.5 * ua[:, j]
+        gs[:, i, 3 + j] = -0.5 * ua[:, k]
+        gc[:, i, j] = 0.5 * ub[:, j]
+        gc[:, i, k] = 0.5 * ub[:, k]
+        gc[:, i, 3 + j] = 0.5 * ua[:, j]
+        gc[:, i, 3 + k] = 0.5 * ua[:, k]
+    gs = gs.reshape(n, 3, 18)
+    gc = gc.reshape(n, 3, 18)
+    r2 = s**2 + c**2
+    dtheta = (c[..., None] * gs - s[..., None] * gc) / r2[..., None]
+    if order == 1:
+        return theta, dtheta
+
+    ss_cc = ((s**2 - c**2) / r2**2)[..., None, None]
+    sc2 = (2.0 * s * c / r2**2)[..., None, None]
+    outer = lambda a, b: a[..., :, None] * b[..., None, :]  # noqa: E731
+    d2theta = ((c / r2)[..., None, None] * _HS - (s / r2)[..., None, None] * _HC
+               + ss_cc * (outer(gs, gc) + outer(gc, gs))
+               - sc2 * (outer(gs, gs) - outer(gc, gc)))
+    return theta, dtheta, d2theta
+
+
+def joint_angles(ua, ub):
+    """Per-axis relative rotation angles θ (nj, 3) of frame a w.r.t. frame b [rad] (see module)."""
+    return angle_derivatives(ua, ub, order=0)
+
+
+def joint_displacement(pa, pb, ub):
+    """Relative anchor displacement in bone b's joint frame, d_i = (pa − pb)·ub_i, (nj, 3) [m]."""
+    return np.einsum("nx,nix->ni", np.asarray(pa, float) - np.asarray(pb, float), ub)
+
+
+def joint_terms(pa, pb, ua, ub, kt, kr, hessian=False):
+    """Energy, gradient and exact Hessian of the 6-DoF joints, vectorised over joints.
+
+    W = ½ Σ_i kt_i t_i² + ½ Σ_i kr_i θ_i²,  t_i = (pa − pb)·ub_i.
+    ∇W = Σ_i kt_i t_i ∇t_i + kr_i θ_i ∇θ_i,
+    ∇²W = Σ_i kt_i (∇t_i ∇t_iᵀ + t_i ∇²t_i) + kr_i (∇θ_i ∇θ_iᵀ + θ_i ∇²θ_i),
+    with ∇t_i = (ub_i, −ub_i, 0, 0, 0, d at slot ub_i) and ∇²t_i = ±I in the (pa|pb, ub_i) blocks.
+
+    pa, pb (nj,3); ua, ub (nj,3,3) with ``ua[:, i, :]`` axis i; kt [N/m], kr [N·m/rad] (nj,3)
+    or broadcastable.  Returns ``(energy (nj,), grad (nj,8,3), H (nj,24,24) or None)`` with
+    slot order [pa, pb, ua0, ua1, ua2, ub0, ub1, ub2].  H is exact (not projected): it is
+    indefinite away from rest; callers needing PSD must handle that.
+    """
+    pa = np.asarray(pa, dtype=float)
+    pb = np.asarray(pb, dtype=float)
+    ua = np.asarray(ua, dtype=float)
+    ub = np.asarray(ub, dtype=float)
+    nj = pa.shape[0]
+    kt = np.broadcast_to(np.asarray(kt, dtype=float), (nj, 3))
+    kr = np.broadcast_to(np.asarray(kr, dtype=float), (nj, 3))
+
+    d = pa - pb
+    t = np.einsum("nx,nix->ni", d, ub)
+    out = angle_derivatives(ua, ub, order=2 if hessian else 1)
+    theta, dtheta = out[0], out[1]
+    energy = 0.5 * np.sum(kt * t**2, axis=1) + 0.5 * np.sum(kr * theta**2, axis=1)
+
+    # dt[n, i] = ∇t_i as (8, 3)
+    dt = np.zeros((nj, 3, 8, 3))
+    dt[:, :, 0] = ub
+    dt[:, :, 1] = -ub
+    for i in range(3):
+        dt[:, i, 5 + i] = d
+    dt = dt.reshape(nj, 3, 24)
+    grad = np.einsum("ni,nia->na", kt * t, dt)
+    grad[:, 6:] += np.einsum("ni,nia->na", kr * theta, dtheta)
+    grad = grad.reshape(nj, 8, 3)
+    if not hessian:
+        return energy, grad, None
+
+    d2theta = out[2]
+    H = np.einsum("ni,nia,nib->nab", kt, dt, dt)
+    eye = np.eye(3)
+    for i in range(3):
+        w = (kt[:, i] * t[:, i])[:, None, None] * eye
+        u = 3 * (5 + i)
+        H[:, 0:3, u:u + 3] += w
+        H[:, u:u + 3, 0:3] += w
+        H[:, 3:6, u:u + 3] -= w
+        H[:, u:u + 3, 3:6] -= w
+    H[:, 6:, 6:] += (np.einsum("ni,nia,nib->nab", kr, dtheta, dtheta)
+                     + np.einsum("ni,niab->nab", kr * theta, d2theta))
+    return energy, grad, H

@@ -1,0 +1,262 @@
+"""Compressible Neo-Hookean soft tissue on linear tetrahedra (classic log-J form).
+
+Strain-energy density (per unit reference volume)::
+
+    ψ(F) = μ/2 (I₁ − 3) − μ ln J + λ/2 (ln J)²,   I₁ = tr(FᵀF),  J = det F,
+
+with F = Ds Dm⁻¹ constant on each linear tetrahedron (Ds, Dm: deformed / rest edge matrices
+whose columns are x_a − x_0, a = 1, 2, 3).  The element energy is W_e = V_e ψ(F_e).
+
+ψ is +inf for J ≤ 0: the log-J form is only defined for non-inverted elements, and the Newton
+line search relies on that to reject any step that inverts an element (DESIGN.md 4.2).  This is
+the exact energy used in the cross-code benchmark; do not change it.
+
+Everything is vectorised over all elements at once.  Element Hessians are 12×12, ordered
+slot-major: index 3*a + i for local node a (tet column order) and coordinate i.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "MODEL",
+    "lame_from_young",
+    "tet_reference",
+    "shape_gradients",
+    "deformation_gradient",
+    "strain_energy_density",
+    "first_piola",
+    "cauchy_stress",
+    "tangent",
+    "element_energies",
+    "neohookean",
+]
+
+#: Value for the HDF5 attribute ``/tissue/material/model``.
+MODEL = "neohookean-logJ"
+
+
+def lame_from_young(E_Pa, nu):
+    """Lamé parameters from Young's modulus and Poisson's ratio.
+
+    μ = E / (2 (1 + ν)),   λ = E ν / ((1 + ν)(1 − 2ν)).
+
+    Scalars in give floats out; arrays broadcast.  Raises ValueError unless E > 0 and
+    −1 < ν < 1/2 (λ → ∞ at ν = 1/2).
+    """
+    E = np.asarray(E_Pa, dtype=float)
+    nu = np.asarray(nu, dtype=float)
+    if np.any(~np.isfinite(E)) or np.any(E <= 0):
+        raise ValueError(f"Young's modulus must be > 0, got {E_Pa!r}")
+    if np.any(~np.isfinite(nu)) or np.any(nu <= -1.0) or np.any(nu >= 0.5):
+        raise ValueError(f"Poisson's ratio must be in (-1, 0.5), got {nu!r}")
+    mu = E / (2.0 * (1.0 + nu))
+    lam = E * nu / ((1.0 + nu) * (1.0 - 2.0 * nu))
+    if mu.ndim == 0:
+        return float(mu), float(lam)
+    return mu, lam
+
+
+def _edge_matrix(x, tets):
+    """D[e] = [x_1 − x_0, x_2 − x_0, x_3 − x_0] as columns, shape (m, 3, 3)."""
+    X = x[tets]  # (m, 4, 3)
+    return np.swapaxes(X[:, 1:, :] - X[:, :1, :], 1, 2)
+
+
+def _det3(A):
+    """det of (..., 3, 3) by the triple product of the rows, a₀·(a₁×a₂)."""
+    return np.einsum("...i,...i->...", A[..., 0, :], np.cross(A[..., 1, :], A[..., 2, :]))
+
+
+def tet_reference(nodes, tets):
+    """Rest-state data of linear tetrahedra.
+
+    Dm = [X₁ − X₀, X₂ − X₀, X₃ − X₀] (columns), V = det(Dm) / 6.
+
+    Returns ``(Dm_inv (m,3,3), volume (m,))``.  Raises ValueError naming the first element whose
+    rest volume is ≤ 0 (wrong orientation or degenerate): a silently negative V would flip the
+    sign of its energy.
+    """
+    nodes = np.asarray(nodes, dtype=float)
+    tets = np.asarray(tets)
+    if nodes.ndim != 2 or nodes.shape[1] != 3:
+        raise ValueError(f"nodes must be (n, 3), got {nodes.shape}")
+    if tets.ndim != 2 or tets.shape[1] != 4 or not np.issubdtype(tets.dtype, np.integer):
+        raise ValueError(f"tets must be an (m, 4) integer array, got {tets.shape} {tets.dtype}")
+    Dm = _edge_matrix(nodes, tets)
+    volume = _det3(np.swapaxes(Dm, 1, 2)) / 6.0  # det Dmᵀ = det Dm
+    bad = np.flatnonzero(~(volume > 0))
+    if bad.size:
+        e = int(bad[0])
+        raise ValueError(
+            f"tetrahedron {e} (nodes {tets[e].tolist()}) has rest volume {volume[e]:.6g} <= 0 "
+            f"({bad.size} bad element(s) in total); reorder its nodes or remove it"
+        )
+    return np.linalg.inv(Dm), volume
+
+
+def shape_gradients(Dm_inv):
+    """Reference gradients of the linear shape functions, G (m, 4, 3).
+
+    G[e, a, j] = ∂N_a/∂X_j: rows 1..3 are the rows of Dm⁻¹, row 0 = −(sum of the others) since
+    Σ_a N_a = 1.  Then F_ij = Σ_a x_{a,i} G_{a,j} and ∂F_ij/∂x_{b,k} = δ_ik G_{b,j}.
+    """
+    G = np.empty(Dm_inv.shape[:-2] + (4, 3))
+    G[..., 1:, :] = Dm_inv
+    G[..., 0, :] = -Dm_inv.sum(axis=-2)
+    return G
+
+
+def deformation_gradient(x, tets, Dm_inv):
+    """F = Ds Dm⁻¹ per element, shape (m, 3, 3)."""
+    return _edge_matrix(np.asarray(x, dtype=float), tets) @ Dm_inv
+
+
+def _bcast(p, shape):
+    """Material parameter (scalar or per element) broadcast to ``shape``."""
+    return np.broadcast_to(np.asarray(p, dtype=float), shape)
+
+
+def _safe_kinematics(F, J):
+    """ln J and F⁻ᵀ = cof(F)/J, with J ≤ 0 replaced by 1 so that no NaN/inf appears.
+
+    cof(F) has rows f₁×f₂, f₂×f₀, f₀×f₁ (f_i the rows of F): F cof(F)ᵀ = det(F) I.  The caller
+    masks the elements with J ≤ 0.
+    """
+    ok = J > 0
+    Js = np.where(ok, J, 1.0)
+    cof = np.stack(
+        [np.cross(F[..., 1, :], F[..., 2, :]),
+         np.cross(F[..., 2, :], F[..., 0, :]),
+         np.cross(F[..., 0, :], F[..., 1, :])],
+        axis=-2,
+    )
+    return ok, np.log(Js), cof / Js[..., None, None]
+
+
+def strain_energy_density(F, mu, lam, J=None):
+    """ψ(F) = μ/2 (tr FᵀF − 3) − μ ln J + λ/2 (ln J)², +inf where J ≤ 0.  Shape F.shape[:-2].
+
+    ``J`` may be passed when it is known more accurately than det F (e.g. det Ds / 6V).
+    """
+    F = np.asarray(F, dtype=float)
+    if J is None:
+        J = _det3(F)
+    mu = _bcast(mu, J.shape)
+    lam = _bcast(lam, J.shape)
+    ok = J > 0
+    lnJ = np.log(np.where(ok, J, 1.0))
+    I1 = np.einsum("...ij,...ij->...", F, F)
+    psi = 0.5 * mu * (I1 - 3.0) - mu * lnJ + 0.5 * lam * lnJ**2
+    return np.where(ok, psi, np.inf)
+
+
+def first_piola(F, mu, lam):
+    """First Piola–Kirchhoff stress P = ∂ψ/∂F = μ (F − F⁻ᵀ) + λ ln J F⁻ᵀ.
+
+    F (..., 3, 3); mu, lam scalars or broadcastable to F.shape[:-2].  NaN where J ≤ 0.
+    """
+    F = np.asarray(F, dtype=float)
+    J = _det3(F)
+    ok, lnJ, FiT = _safe_kinematics(F, J)
+    mu = _bcast(mu, J.shape)[..., None, None]
+    lam = _bcast(lam, J.shape)[..., None, None]
+    P = mu * (F - FiT) + lam * lnJ[..., None, None] * FiT
+    return np.where(ok[..., None, None], P, np.nan)
+
+
+def cauchy_stress(F, mu, lam):
+    """Cauchy stress σ = P Fᵀ / J = μ/J (B − I) + λ ln J / J I, with B = F Fᵀ.  NaN where J ≤ 0."""
+    F = np.asarray(F, dtype=float)
+    J = _det3(F)
+    return first_piola(F, mu, lam) @ np.swapaxes(F, -1, -2) / J[..., None, None]
+
+
+def tangent(F, mu, lam, project=False, J=None):
+    """Fourth-order tangent A = ∂P/∂F as (..., 9, 9), row index 3i + j, column 3k + l.
+
+    A_ijkl = μ δ_ik δ_jl + λ F⁻ᵀ_ij F⁻ᵀ_kl − (λ ln J − μ) F⁻ᵀ_il F⁻ᵀ_kj.
+
+    A is symmetric (A_ijkl = A_klij).  With ``project=True`` its negative eigenvalues are clamped
+    to zero (batched ``np.linalg.eigh``): A⁺ = Q max(Λ, 0) Qᵀ, which makes every element
+    Hessian V Bᵀ A⁺ B positive semi-definite.  Zero where J ≤ 0.
+    """
+    F = np.asarray(F, dtype=float)
+    if J is None:
+        J = _det3(F)
+    ok, lnJ, FiT = _safe_kinematics(F, J)
+    mu = _bcast(mu, J.shape)
+    lam = _bcast(lam, J.shape)
+    eye = np.eye(3)
+    A = (mu[..., None, None, None, None] * np.einsum("ik,jl->ijkl", eye, eye)
+         + lam[..., None, None, None, None] * np.einsum("...ij,...kl->...ijkl", FiT, FiT)
+         - (lam * lnJ - mu)[..., None, None, None, None]
+         * np.einsum("...il,...kj->...ijkl", FiT, FiT))
+    A = A.reshape(J.shape + (9, 9))
+    if project:
+        w, Q = np.linalg.eigh(A)
+        A = (Q * np.maximum(w, 0.0)[..., None, :]) @ np.swapaxes(Q, -1, -2)
+        # eigh reconstruction is symmetric only to round-off; make it exact for the assembler.
+        A = 0.5 * (A + np.swapaxes(A, -1, -2))
+    return np.where(ok[..., None, None], A, 0.0)
+
+
+def _element_J(x, tets, volume, Ds=None):
+    """J = det Ds / det Dm = det Ds / (6 V): computed from the deformed edges directly, which is
+    more accurate for near-inverted elements than det of the product Ds Dm⁻¹."""
+    if Ds is None:
+        Ds = _edge_matrix(x, tets)
+    return _det3(np.swapaxes(Ds, 1, 2)) / (6.0 * volume)
+
+
+def element_energies(x, tets, Dm_inv, volume, mu, lam):
+    """Per-element energies W_e = V_e ψ(F_e), shape (m,); +inf for elements with J ≤ 0."""
+    x = np.asarray(x, dtype=float)
+    Ds = _edge_matrix(x, tets)
+    J = _element_J(x, tets, volume, Ds)
+    return volume * strain_energy_density(Ds @ Dm_inv, mu, lam, J=J)
+
+
+def neohookean(x, tets, Dm_inv, volume, mu, lam, hessian=False, project=True):
+    """Total Neo-Hookean energy, nodal gradient and (optionally) element Hessians.
+
+    W = Σ_e V_e ψ(F_e);  ∂W/∂x_{a,i} = Σ_e V_e Σ_j P_ij G_{a,j};
+    H_e[(a,i),(b,k)] = V_e Σ_{j,l} G_{a,j} A_ijkl G_{b,l}   (= V Bᵀ A B, B_{3i+j, 3b+k} = δ_ik G_bj).
+
+    Parameters: x (n,3) current nodes; tets (m,4); Dm_inv, volume from :func:`tet_reference`;
+    mu, lam scalars or (m,) arrays; ``hessian`` to build H; ``project`` to clamp the negative
+    eigenvalues of the 9×9 tangent (PSD element Hessians for Newton).  The exact Hessian is
+    ``project=False``.
+
+    Returns ``(energy float, grad (n,3), H (m,12,12) or None)``, H slot-major (3*a + i).
+
+    If any element has J ≤ 0 the energy is +inf; those elements then contribute zero to the
+    gradient and Hessian (finite, NaN-free, but meaningless: the line search rejects the state,
+    and gradients are only used at accepted states).
+    """
+    x = np.asarray(x, dtype=float)
+    tets = np.asarray(tets)
+    m = tets.shape[0]
+    mu = _bcast(mu, (m,))
+    lam = _bcast(lam, (m,))
+    Ds = _edge_matrix(x, tets)
+    F = Ds @ Dm_inv
+    J = _element_J(x, tets, volume, Ds)
+    ok, lnJ, FiT = _safe_kinematics(F, J)
+
+    psi = strain_energy_density(F, mu, lam, J=J)
+    energy = float(np.sum(volume * psi)) if np.all(ok) else np.inf
+
+    P = mu[:, None, None] * (F - FiT) + (lam * lnJ)[:, None, None] * FiT
+    P[~ok] = 0.0
+    G = shape_gradients(Dm_inv)
+    ge = volume[:, None, None] * np.einsum("eaj,eij->eai", G, P)  # (m, 4, 3)
+    grad = np.zeros_like(x)
+    np.add.at(grad, tets.ravel(), ge.reshape(-1, 3))
+
+    H = None
+    if hessian:
+        A = tangent(F, mu, lam, project=project, J=J).reshape(m, 3, 3, 3, 3)
+        H = np.einsum("eaj,eijkl,ebl->eaibk", G, A, G, optimize=True)
+        H = (volume[:, None, None] * H.reshape(m, 12, 12))
+    return energy, grad, H

@@ -1,0 +1,16 @@
+# Synthetic subject mirroring Table 1 of Kardash et al. 2022 (subject #1).
+# The curve location is chosen (the paper does not give it); see docs/subjects.md.
+id: S1
+sex: female
+age_years: 10
+height_cm: 157
+curve:
+  cobb_deg: 28.9
+  apex: T8
+  upper_end: T5
+  lower_end: T12
+  convex_side: right
+secondary_curves: []
+kyphosis_deg: 35
+lordosis_deg: 45
+seed: 0

@@ -1,0 +1,16 @@
+# Synthetic subject mirroring Table 1 of Kardash et al. 2022 (subject #3).
+# The curve location is chosen (the paper does not give it); see docs/subjects.md.
+id: S3
+sex: female
+age_years: 13
+height_cm: 168
+curve:
+  cobb_deg: 13.5
+  apex: T12
+  upper_end: T9
+  lower_end: L2
+  convex_side: right
+secondary_curves: []
+kyphosis_deg: 35
+lordosis_deg: 45
+seed: 0
