@@ -54,10 +54,9 @@ def main(ctx, verbose, quiet):
     stage's HDF5 file and writes its own.
     """
     level = verbose - quiet
-    logging.basicConfig(
-        level={-1: logging.ERROR}.get(level, logging.WARNING if level < -1 else
-                                      {0: logging.INFO, 1: logging.DEBUG}.get(level, logging.DEBUG)),
-        format="%(message)s", stream=sys.stderr, force=True)
+    levels = {-2: logging.ERROR, -1: logging.WARNING, 0: logging.INFO, 1: logging.DEBUG}
+    logging.basicConfig(level=levels[max(-2, min(1, level))], format="%(message)s",
+                        stream=sys.stderr, force=True)
     ctx.obj = {"verbosity": level}
 
 

@@ -44,10 +44,14 @@ def merge_checked(base, over, source, prefix=""):
     out = copy.deepcopy(base)
     for key, value in over.items():
         path = f"{prefix}{key}"
+        if base is None:
+            return copy.deepcopy(over)
         if key not in base:
             raise ConfigError(source, path, "unknown key (not in pipelines/default.yaml)")
         ref = base[key]
         if isinstance(ref, dict):
+            if value is None:  # an empty section: keep the defaults
+                continue
             if not isinstance(value, dict):
                 raise ConfigError(source, path, "expected a mapping")
             out[key] = merge_checked(ref, value, source, path + ".")

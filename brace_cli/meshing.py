@@ -5,6 +5,10 @@ which TetGen keeps as mesh nodes at their input indices. Nodes that are bone sam
 rigidly attached to their bone. Tetrahedra whose four nodes lie on one bone are inside that
 bone: they carry no strain energy and are dropped.
 """
+import contextlib
+import os
+import sys
+
 import numpy as np
 import tetgen
 
@@ -18,7 +22,8 @@ def tetrahedralize(skin_vertices, skin_faces, sample_points, sample_bone, cfg):
     switches = (f"pq{cfg['radius_edge_ratio']:g}/{cfg['min_dihedral_deg']:g}"
                 f"a{cfg['max_volume_m3']:.6e}YQ")
     try:
-        nodes, tets, _, _ = tetgen.TetGen(v, f).tetrahedralize(switches=switches)
+        with _quiet_stdout():  # TetGen prints to the C stdout even with Q; data goes to files only
+            nodes, tets, _, _ = tetgen.TetGen(v, f).tetrahedralize(switches=switches)
     except Exception as exc:  # TetGen reports failures as RuntimeError with its own text
         raise MeshingError(f"TetGen failed ({exc}); is the skin closed and manifold?") from None
     nodes = np.asarray(nodes, float)
@@ -37,6 +42,19 @@ def tetrahedralize(skin_vertices, skin_faces, sample_points, sample_bone, cfg):
     if not used[:ns].all():
         raise MeshingError("some skin vertices belong to no tetrahedron")
     return nodes, tets, attached
+
+
+@contextlib.contextmanager
+def _quiet_stdout():
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "w") as devnull:
+            os.dup2(devnull.fileno(), 1)
+            yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
 
 
 def signed_volumes(nodes, tets):

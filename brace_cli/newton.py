@@ -60,8 +60,12 @@ class Factorizer:
         return self.symbolic
 
 
-def solve(system, state, settings=None, factorizer=None, label="equilibrium"):
-    """Static equilibrium from `state`. Returns (state, SolveInfo); raises ConvergenceError."""
+def solve(system, state, settings=None, factorizer=None, label="equilibrium", refresh=None):
+    """Static equilibrium from `state`. Returns (state, SolveInfo); raises ConvergenceError.
+
+    `refresh(state, residual)`, if given, runs before each iteration and returns True when it
+    changed the energy (e.g. new contact assignments): the state is then re-evaluated.
+    """
     s = settings or SolverSettings()
     fac = factorizer or getattr(system, "factorizer", None) or Factorizer()
     system.factorizer = fac
@@ -71,6 +75,8 @@ def solve(system, state, settings=None, factorizer=None, label="equilibrium"):
     if not np.isfinite(ev["energy"]):
         raise ConvergenceError(f"{label}: the starting state has an undefined energy (inverted element)")
     for it in range(s.max_iterations + 1):
+        if refresh is not None and it > 0 and refresh(state, info.residual_N):
+            ev = system.evaluate(state, gradient=True)
         g = ev["grad"]
         r = float(np.max(np.abs(g))) if g.size else 0.0
         info.residuals.append(r)

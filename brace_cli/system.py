@@ -208,6 +208,12 @@ class TermEval:
     info: dict = field(default_factory=dict)
 
 
+def project_psd(H):
+    """Batched projection of symmetric matrices onto the PSD cone (negative eigenvalues -> 0)."""
+    w, V = np.linalg.eigh(0.5 * (H + np.swapaxes(H, -1, -2)))
+    return np.einsum("...ij,...j,...kj->...ik", V, np.maximum(w, 0.0), V)
+
+
 def element_to_dofs(Q, H, J):
     """J_eᵀ H_e J_e for elements with quantity indices Q (ne,k): returns (ne, k*W, k*W)."""
     ne, k = Q.shape
@@ -296,12 +302,16 @@ class System:
         for ev in evals.values():
             if ev.grad_index is not None:
                 np.add.at(gy, ev.grad_index, ev.grad)
-        out["grad"] = self._to_dofs(gy, J)
+        gx = self._to_dofs(gy, J)
+        for ev in evals.values():  # terms written directly in DoF space (the brace's W_reg)
+            if getattr(ev, "dof", None) is not None:
+                gx[ev.dof[0]] += ev.dof[1]
+        out["grad"] = gx
         out["gy"] = gy
         if keep:
             out["evals"], out["brace"], out["w"] = evals, brace, w
         if hessian:
-            out["hessian"] = self._hessian(evals, J, w, gy, brace)
+            out["hessian"] = self._hessian(evals, J, w, gy, brace, project)
         return out
 
     def _to_dofs(self, gy, J):
@@ -313,15 +323,24 @@ class System:
     def to_dofs(self, gy, J):
         return self._to_dofs(gy, J)
 
-    def _hessian(self, evals, J, w, gy, brace):
+    def _hessian(self, evals, J, w, gy, brace, project):
+        """Σ J_eᵀ H_e J_e + geometric terms. With `project`, every block (element Hessians not
+        already projected by their term, and the geometric blocks) is made PSD, so the Newton
+        matrix is positive definite and the step a descent direction."""
         P = self.pattern
         targets, values = [], []
         for ev in evals.values():
             for Q, H, key in ev.hess:
                 if len(Q) == 0:
                     continue
+                if project and not ev.info.get("projected"):
+                    H = project_psd(H)
                 targets.append(self.targets(Q, key).ravel())
                 values.append(element_to_dofs(Q, H, J).ravel())
+            if getattr(ev, "dof", None) is not None and ev.dof[2] is not None:
+                idx = ev.dof[0]
+                targets.append(self.pattern.locate(np.repeat(idx, len(idx)), np.tile(idx, len(idx))))
+                values.append((project_psd(ev.dof[2]) if project else np.asarray(ev.dof[2])).ravel())
         # geometric terms: bones (θθ block) and the brace (7x7)
         i = self.Q.idx_bone
         if len(i):
@@ -329,10 +348,14 @@ class System:
             bone_slot = np.searchsorted(np.flatnonzero(self.layout.bone_free), self.Q.bone[i])
             Gb = np.zeros((self.layout.bone_free.sum(), 3, 3))
             np.add.at(Gb, bone_slot, G)
+            if project:
+                Gb = project_psd(Gb)
             targets.append(self._bone_geo_targets.ravel())
             values.append(Gb.ravel())
         if brace is not None:
             Gq = np.einsum("ni,nimk->mk", gy[self.Q.idx_brace], brace["d2X_dq2"])
+            if project:
+                Gq = project_psd(Gq)
             targets.append(self._brace_targets.ravel())
             values.append(Gq.ravel())
         data = np.bincount(np.concatenate(targets), weights=np.concatenate(values), minlength=P.nnz + 1)

@@ -20,8 +20,14 @@ tissue:
   young_Pa: 20000.0            # soft tissue, Young's modulus
   poisson: 0.45                # Poisson's ratio
 
+design:
+  n_heights: 3                 # K design heights -> 2K parameters (s_k, e_k)
+  brace_bottom: L4             # vertebra level of the brace's lower rim (the waist)
+  brace_top: T5                # vertebra level of the upper rim (just under the armpits)
+
 # Overrides of brace_cli.brace.BRACE_DEFAULTS (reference surface, straps, regularisation).
-brace: null
+brace:
+  k_strap_N_per_m: 500.0       # strap stiffness (zero rest length); see docs/brace.md
 
 contact:
   k_contact_N_per_m3: 1.0e+7   # penalty: pressure per metre of penetration
@@ -31,7 +37,7 @@ solver:
   tolerance_N: 1.0e-3          # residual max-norm (N, or N*m for rotations); paper: 1 mN
   max_iterations: 60
   line_search_max_halvings: 30
-  exact_hessian_below_N: 1.0   # use the exact (unprojected) Hessian below this residual
+  exact_hessian_below_N: 100.0 # try the exact Hessian below this residual (PSD fallback)
 
 objective:
   # lambda = cobb_fraction^2 * reference_area / reference_force^2 (see docs/objective.md)

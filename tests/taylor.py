@@ -120,10 +120,13 @@ def _describe(name, rates):
 
 
 def assert_taylor(rates_plain, rates_first, expect=2.0, tol=0.1, expect_plain=1.0,
-                  min_rates=2, label=""):
-    """Assert the median of the resolved first-order rates is ``expect`` ± ``tol``.
+                  min_rates=2, last=3, label=""):
+    """Assert the median of the last ``last`` resolved first-order rates is ``expect`` ± ``tol``.
 
-    ``expect_plain`` (None to skip) is checked the same way on the plain rates (1 when g·d ≠ 0).
+    The smallest steps are the most asymptotic and the most sensitive to a slightly wrong
+    derivative (an error ε·g shows once h ≲ ε), so only the ``last`` resolved rates count
+    (``last=None``: all of them).  ``expect_plain`` (None to skip) is checked the same way on
+    the plain rates (1 when g·d ≠ 0).
     At least ``min_rates`` resolved rates are required, except that a first-order remainder
     that is unresolved at *every* step while the plain one is resolved means the linearisation
     is exact to round-off (f linear along d), which passes.
@@ -136,6 +139,8 @@ def assert_taylor(rates_plain, rates_first, expect=2.0, tol=0.1, expect_plain=1.
     noise1 = getattr(rates_first, "noise", 0.0)
     ok_p = rp[np.isfinite(rp)]
     ok_1 = r1[np.isfinite(r1)]
+    if last is not None:
+        ok_p, ok_1 = ok_p[-last:], ok_1[-last:]
     if expect_plain is not None:
         assert ok_p.size >= min_rates, "plain remainder not resolved (raise h0)\n" + msg
         mp = float(np.median(ok_p))

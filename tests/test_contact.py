@@ -108,7 +108,7 @@ def test_taylor_gradient_and_hessian(seed, flat):
 
 
 def test_taylor_detects_missing_node_second_derivatives():
-    """Negative control: dropping ∂²φ/∂x² (keeping only k w J Jᵀ) must fail the rate test."""
+    """Negative control: dropping ∂²φ/∂x² (only k w J Jᵀ) must fail the rate test."""
     z0, phi = _single_tet(3)
     g = lambda z: _terms(z, phi)["grad"].ravel()
 
@@ -122,6 +122,16 @@ def test_taylor_detects_missing_node_second_derivatives():
     assert np.nanmedian(np.asarray(r1)) < 1.5
     with pytest.raises(AssertionError):
         assert_taylor(*taylor_rates_vector(g, gauss_newton_Hd, z0, d, h0=2e-3, steps=6))
+
+
+def test_taylor_detects_wrong_node_gradient():
+    """Negative control: a node gradient with b_a of the wrong node must fail (rate 1)."""
+    z0, phi = _single_tet(3)
+    f = lambda z: _terms(z, phi)["energy"]
+    g_bad = lambda z: _terms(z, phi)["grad"][0][[0, 2, 1, 3, 4]].ravel()   # swap x_0, x_1 slots
+    d = np.random.default_rng(8).standard_normal(15) * 0.01
+    with pytest.raises(AssertionError):
+        assert_taylor(*taylor_rates(f, g_bad, z0, d, h0=2e-3, steps=6))
 
 
 def test_gradient_structure():

@@ -42,6 +42,8 @@ Tests: ``tests/test_contact.py``; notes and timing: ``docs/contact.md``.
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -202,7 +204,7 @@ def rest_signed_distance(nodes, skin_vertices, skin_faces, *, tol=None, k0=16):
 def surface_layer_tets(tets, phi, depth_m):
     """Indices (sorted) of tets with at least one node within ``depth_m`` of the skin.
 
-    ``min_a |φ_a| ≤ depth_m`` with φ ≤ 0 inside, i.e. ``max_a φ_a ≥ -depth_m``. A brace point
+    ``min_a |φ_a| ≤ depth_m``; with φ ≤ 0 inside: ``max_a φ_a ≥ -depth_m``. A brace point
     at depth d (φ = -d) lies in a tet whose shallowest node is at most d + (tet size) deep,
     so choose ``depth_m`` ≥ max expected indentation + one element size.
     """
@@ -252,14 +254,19 @@ class TetLocator:
     * broad phase: neighbours are searched only within ``R`` = max distance from a candidate
       centroid to its own nodes (any point inside tet t satisfies ``|q - c_t| ≤ R_t ≤ R``);
       a point with no centroid within R cannot be inside and is skipped (−1);
-    * narrow phase: k nearest centroids (k = ``k0``, then ×4 only for the points not yet found
-      whose k-th neighbour is still within R, up to all candidates), vectorised barycentric
-      test ``min_a b_a ≥ -tol``. This is exact: every candidate within R is eventually tested.
-    * choice: among containing tets the one with the largest ``min_a b_a`` (most interior),
-      ties to the smallest global tet index — deterministic.
+    * narrow phase: the k0 nearest centroids first (k0 = 8 finds points inside); then, only
+      for the points not found whose k0-th neighbour is still within R, every centroid
+      within R (ball query). A pair is
+      tested only if ``|q - c_t| ≤ r_t`` (tet t's own bounding radius), then by the vectorised
+      barycentric test ``min_a b_a ≥ -tol``. Exact: every candidate whose bounding sphere
+      holds q is tested, so a point inside a candidate is always found.
+    * choice: among the containing tets of the first stage that has any, the one with
+      the largest ``min_a b_a`` (most interior), ties to the smallest global tet index —
+      deterministic, and it matters only for points on shared faces/edges/nodes (within
+      ``tol``), where φ is continuous anyway.
     """
 
-    def __init__(self, tets, candidate_tets=None, *, k0=16, tol=1e-9):
+    def __init__(self, tets, candidate_tets=None, *, k0=8, tol=1e-9):
         self.tets = np.ascontiguousarray(tets, dtype=np.int64)
         if candidate_tets is None:
             candidate_tets = np.arange(len(self.tets))
@@ -277,40 +284,62 @@ class TetLocator:
             return tet_index, bary
 
         X = np.asarray(x_nodes, dtype=float)[self.tets[self.candidates]]   # (mc,4,3)
-        cent = X.mean(axis=1)
-        R = float(np.linalg.norm(X - cent[:, None, :], axis=2).max())
-        R = R * (1.0 + 1e-9) + 1e-15      # round-off slack: never miss a containing tet
+        cent = 0.25 * (X[:, 0] + X[:, 1] + X[:, 2] + X[:, 3])
+        # Bounding radius of each deformed tet about its centroid, with round-off slack so
+        # that a containing tet is never pruned.
+        d2 = np.einsum("mai,mai->ma", X - cent[:, None, :], X - cent[:, None, :])
+        rad = np.sqrt(np.maximum(np.maximum(d2[:, 0], d2[:, 1]), np.maximum(d2[:, 2], d2[:, 3])))
+        rad = rad * (1 + 1e-9) + 1e-15
+        R = float(rad.max())
         G, _ = barycentric_gradients(X)
-        # One padding row (index mc, what cKDTree returns for "no neighbour") that never
-        # contains anything, so that the narrow phase needs no masking of missing neighbours.
-        G = np.concatenate([G, np.full((1, 4, 3), np.nan)])
-        X0 = np.concatenate([X[:, 0], np.zeros((1, 3))])
-        gidx = np.concatenate([self.candidates, [np.iinfo(np.int64).max]])
-        tree = cKDTree(cent)
+        # b_j = ∇b_j·q + off_j (j = 1..3): an affine map per tet, precomputed once per call.
+        A = G[:, 1:]                                           # (mc,3,3)
+        off = -np.einsum("mji,mi->mj", A, X[:, 0])
+        # Unbalanced build: ~2x faster to build, queries as fast here (rebuilt every call).
+        tree = cKDTree(cent, balanced_tree=False)
 
-        pending = np.arange(nq)
+        # Stage 1: the k0 nearest centroids (within R) of every point.
         k = min(self.k0, mc)
-        while pending.size:
-            dist, idx = tree.query(q[pending], k=k, distance_upper_bound=R)
-            dist, idx = dist.reshape(len(pending), k), idx.reshape(len(pending), k)
-            qq = np.repeat(q[pending], k, axis=0)
-            b = _bary(G[idx.ravel()], X0[idx.ravel()], qq).reshape(len(pending), k, 4)
-            with np.errstate(invalid="ignore"):
-                minb = b.min(axis=2)
-                score = np.where(minb >= -self.tol, minb, -np.inf)   # NaN → not inside
-            best = score.max(axis=1)
-            found = np.isfinite(best)
-            # Tie-break on the smallest global tet index among the best-scoring candidates.
-            gi = np.where(score == best[:, None], gidx[idx], np.iinfo(np.int64).max)
-            j = np.argmin(gi, axis=1)
-            rows = np.flatnonzero(found)
-            tet_index[pending[rows]] = gidx[idx[rows, j[rows]]]
-            bary[pending[rows]] = b[rows, j[rows]]
-            # Not found and the k-th neighbour still within R: more candidates to test.
-            more = ~found & np.isfinite(dist[:, -1]) & (k < mc)
-            pending = pending[more]
-            k = min(4 * k, mc)
+        dist, idx = tree.query(q, k=k, distance_upper_bound=R)
+        dist, idx = dist.reshape(nq, k), idx.reshape(nq, k)
+        ok = idx < mc
+        ok[ok] = dist[ok] <= rad[idx[ok]]
+        pr, col = np.nonzero(ok)
+        found = self._test_pairs(q, pr, idx[pr, col], A, off, tet_index, bary)
+        # Stage 2 (exact): points not found whose k-th neighbour is still within R may lie in
+        # a farther candidate: test every centroid within R (ball query, flattened).
+        rest = np.flatnonzero(~found & np.isfinite(dist[:, -1]) & (k < mc))
+        if rest.size:
+            lists = tree.query_ball_point(q[rest], R)
+            counts = np.fromiter(map(len, lists), dtype=np.int64, count=len(lists))
+            tj = np.fromiter(itertools.chain.from_iterable(lists), dtype=np.int64,
+                             count=int(counts.sum()))
+            pr = np.repeat(rest, counts)
+            keep = np.linalg.norm(q[pr] - cent[tj], axis=1) <= rad[tj]
+            self._test_pairs(q, pr[keep], tj[keep], A, off, tet_index, bary)
         return tet_index, bary
+
+    def _test_pairs(self, q, pr, tj, A, off, tet_index, bary):
+        """Barycentric test of pairs (point pr, candidate tj); write the choice per point.
+
+        Per point: largest ``min_a b_a`` among containing pairs, ties to the smallest global
+        tet index. Returns a (nq,) bool mask of the points found in these pairs.
+        """
+        beta = np.einsum("pji,pi->pj", A[tj], q[pr]) + off[tj]
+        b = np.concatenate([1.0 - beta.sum(axis=1, keepdims=True), beta], axis=1)
+        with np.errstate(invalid="ignore"):
+            minb = np.minimum(np.minimum(b[:, 0], b[:, 1]), np.minimum(b[:, 2], b[:, 3]))
+            inside = minb >= -self.tol                            # NaN (degenerate) → False
+        pr, tj, b, minb = pr[inside], tj[inside], b[inside], minb[inside]
+        gi = self.candidates[tj]
+        order = np.lexsort((gi, -minb, pr))
+        if order.size:
+            order = order[np.r_[True, pr[order][1:] != pr[order][:-1]]]
+        tet_index[pr[order]] = gi[order]
+        bary[pr[order]] = b[order]
+        found = np.zeros(len(q), dtype=bool)
+        found[pr] = True
+        return found
 
 
 # ---------------------------------------------------------------------------------------
@@ -333,7 +362,7 @@ def contact_terms(q, weights, x_nodes, tets, phi, tet_index, k_c, hessian=False)
       ``pressure (nq,)`` k_c |neg φ_k| (Pa), 0 where inactive
       ``total_force``    Σ_k w_k p_k (N)
       ``grad (na,5,3)``  ∂W_k/∂(q, x_t0, x_t1, x_t2, x_t3) = k_c w_k φ_k s ⊗ g
-      ``H (na,15,15)``   (hessian=True) k_c w_k (J Jᵀ + φ_k ∇²φ), ∇²φ as in the module doc.
+      ``H (na,15,15)``   (hessian=True) k_c w_k (J Jᵀ + φ_k ∇²φ), ∇²φ: module doc.
     """
     q = np.asarray(q, dtype=float).reshape(-1, 3)
     w = np.asarray(weights, dtype=float).reshape(-1)

@@ -1,0 +1,98 @@
+"""Frontal-plane Cobb angle of the spine (DESIGN.md section 6).
+
+Per vertebra i the superior and inferior endplates carry a unit *lateral* direction
+``d`` in the vertebra's body frame.  At a configuration with world-from-body rotations
+``R_i`` the world direction is ``v = R_i d``; its frontal-plane (x-y) tilt is
+
+    alpha(v) = atan2(v_y, v_x),   with v -> -v first when v_x < 0,
+
+so a direction and its negative give the same tilt (alpha in (-pi/2, pi/2]).  The
+Cobb angle of the main curve is
+
+    Psi = max_{i <= j} | alpha_sup(i) - alpha_inf(j) |
+
+over vertebra pairs with i above (or equal to) j in T1..L5 order; the maximising pair
+are the end vertebrae.  For the adjoint the end vertebrae are held fixed, which makes
+Psi a smooth function of the two endplate vectors (``cobb_angle_fixed``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["endplate_angles", "cobb_angle", "cobb_angle_fixed", "frontal_tilt"]
+
+
+def frontal_tilt(v: np.ndarray) -> np.ndarray:
+    """Tilt to the horizontal of the frontal projection of direction(s) ``v`` (..., 3).
+
+    alpha = atan2(s v_y, s v_x) with s = sign(v_x) (s = +1 when v_x = 0), i.e. the
+    projected direction is flipped to point toward +x so that v and -v agree.
+    Returns radians in (-pi/2, pi/2].
+    """
+    v = np.asarray(v, dtype=float)
+    vx, vy = v[..., 0], v[..., 1]
+    # flip so the direction points toward +x: the endplate line has no orientation
+    s = np.where(vx < 0.0, -1.0, 1.0)
+    return np.arctan2(s * vy, s * vx)
+
+
+def endplate_angles(rotations: np.ndarray, local_dirs: np.ndarray) -> np.ndarray:
+    """Frontal tilt of each vertebra's endplate: alpha_i = tilt(R_i d_i).
+
+    rotations (n,3,3) world-from-body, local_dirs (n,3) body-frame lateral
+    directions; returns (n,) radians.
+    """
+    R = np.asarray(rotations, dtype=float)
+    d = np.asarray(local_dirs, dtype=float)
+    v = np.einsum("nij,nj->ni", R, d)
+    return frontal_tilt(v)
+
+
+def cobb_angle(rotations: np.ndarray, endplate_sup: np.ndarray,
+               endplate_inf: np.ndarray) -> tuple[float, int, int]:
+    """Largest |alpha_sup(i) - alpha_inf(j)| over i <= j, and the pair (i, j).
+
+    Returns (angle_rad, upper_index, lower_index).  Ties are broken by the first
+    pair in row-major (i, then j) order, so the result is deterministic.
+    """
+    a_sup = endplate_angles(rotations, endplate_sup)
+    a_inf = endplate_angles(rotations, endplate_inf)
+    n = a_sup.shape[0]
+    diff = np.abs(a_sup[:, None] - a_inf[None, :])
+    # only pairs with i above or equal to j count; -1 can never be the maximum
+    diff = np.where(np.triu(np.ones((n, n), dtype=bool)), diff, -1.0)
+    k = int(np.argmax(diff))  # argmax returns the first maximum in row-major order
+    i, j = divmod(k, n)
+    return float(diff[i, j]), i, j
+
+
+def _tilt_and_grad(v: np.ndarray) -> tuple[float, np.ndarray]:
+    """alpha(v) and d alpha / d v for one 3-vector.
+
+    alpha = atan(v_y / v_x) (equal to the flipped atan2 away from v_x = 0), so
+    d alpha/dv = (-v_y, v_x, 0) / (v_x^2 + v_y^2), which is invariant under v -> -v.
+    """
+    v = np.asarray(v, dtype=float)
+    alpha = float(frontal_tilt(v))
+    r2 = v[0] ** 2 + v[1] ** 2
+    if r2 == 0.0:
+        raise ValueError("endplate direction is perpendicular to the frontal plane")
+    g = np.array([-v[1], v[0], 0.0]) / r2
+    return alpha, g
+
+
+def cobb_angle_fixed(v_sup_world: np.ndarray, v_inf_world: np.ndarray
+                     ) -> tuple[float, np.ndarray, np.ndarray]:
+    """Cobb angle for fixed end vertebrae and its exact gradient.
+
+    Psi = |alpha(v_sup) - alpha(v_inf)|,
+    dPsi/dv_sup = s * dalpha(v_sup),  dPsi/dv_inf = -s * dalpha(v_inf),
+    s = sign(alpha(v_sup) - alpha(v_inf)) (s = +1 at exactly 0).
+    v_sup_world, v_inf_world: world endplate lateral vectors (3,), need not be unit.
+    """
+    a_s, g_s = _tilt_and_grad(v_sup_world)
+    a_i, g_i = _tilt_and_grad(v_inf_world)
+    d = a_s - a_i
+    s = -1.0 if d < 0.0 else 1.0
+    return abs(d), s * g_s, -s * g_i

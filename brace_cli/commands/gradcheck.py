@@ -1,0 +1,58 @@
+"""`brace gradcheck FILE.h5`: adjoint gradient vs finite differences of full equilibrium solves."""
+import logging
+import sys
+
+import click
+import numpy as np
+
+from .common import resolve_config, stage_options
+
+log = logging.getLogger("brace.gradcheck")
+
+
+@click.command("gradcheck")
+@click.argument("input_file", type=click.Path(dir_okay=False))
+@click.option("--design", default=None, metavar="S1,..,EK", help="Design p to check at (default: initial).")
+@click.option("--eps", default=1e-5, show_default=True, help="Central-difference step (design units).")
+@click.option("--tolerance", default=1e-4, show_default=True, help="Maximum relative error accepted.")
+@stage_options
+def command(input_file, design, eps, tolerance, pipeline, overrides):
+    """Compare dL/dp (adjoint) with central differences; exit 1 above --tolerance."""
+    from ..errors import BraceError
+    from ..objective import Evaluator
+    from ..simulation import model_from_file, parse_design
+    from ..stagefile import open_stage
+
+    with open_stage(input_file, ("brace", "sim", "opt")) as f:
+        cfg = resolve_config(pipeline, overrides, f.attrs["config_yaml"])
+        if not any(o.startswith("solver.tolerance_N") for o in overrides):
+            cfg["solver"]["tolerance_N"] = 1e-8  # derivatives need a converged equilibrium
+        p = parse_design(design) if design else None
+        model = model_from_file(f, cfg, design=p)
+    ev = Evaluator(model)
+    p = model.brace_map.p.copy()
+    adj, fd, err = gradient_check(ev, p, eps)
+    for k in range(len(p)):
+        click.echo(f"p[{k}] = {p[k]: .6f}   adjoint {adj[k]: .9e}   fd {fd[k]: .9e}")
+    click.echo(f"relative error {err:.3e} (tolerance {tolerance:g})")
+    if not err <= tolerance:
+        sys.exit(1)
+
+
+def gradient_check(ev, p, eps):
+    """(adjoint, central FD, relative error ‖a − f‖ / ‖f‖) at design p."""
+    state, _ = ev.equilibrium(p)
+    ends = ev.metrics(state)["_ends"]
+    _, adj = ev.gradient(state, ends)
+    fd = np.zeros_like(p)
+    for k in range(len(p)):
+        e = np.zeros_like(p)
+        e[k] = eps
+        sp_, _ = ev.equilibrium(p + e, state=state)
+        Lp, _ = ev.objective(sp_, ends)
+        sm, _ = ev.equilibrium(p - e, state=state)
+        Lm, _ = ev.objective(sm, ends)
+        fd[k] = (Lp - Lm) / (2 * eps)
+    ev.model.set_design(p)
+    err = float(np.linalg.norm(adj - fd) / max(np.linalg.norm(fd), 1e-300))
+    return adj, fd, err

@@ -1,0 +1,267 @@
+"""Scene -> System: DoFs and energy terms only for the components a scene lists.
+
+Terms are thin adapters from the energy units in `energies/` (point-space value, gradient,
+element Hessians) to the quantities of `system.Quantities`.
+"""
+import numpy as np
+
+from .energies import contact as contact_energy
+from .energies.joints import joint_terms
+from .energies.loads import applied_force_terms, applied_moment_terms
+from .energies.regularization import regularization_terms
+from .energies.strap import strap_terms
+from .energies.tissue import neohookean, tet_reference
+from .system import Layout, Quantities, State, System, TermEval
+
+
+class TissueTerm:
+    """W_tissue: Neo-Hookean (log J) on the tetrahedra; quantities = tissue nodes."""
+    name = "tissue"
+
+    def __init__(self, node_q, nodes, tets, mu, lam):
+        self.q = node_q
+        self.tets = np.asarray(tets, np.int64)
+        self.Dm_inv, self.volume = tet_reference(nodes, self.tets)
+        self.mu, self.lam = mu, lam
+        self.Qe = self.q[self.tets]
+
+    def static_elements(self):
+        return [self.Qe]
+
+    def evaluate(self, Y, state, gradient, hessian, project):
+        x = Y[self.q]
+        E, g, H = neohookean(x, self.tets, self.Dm_inv, self.volume, self.mu, self.lam,
+                             hessian=hessian, project=project)
+        if not np.isfinite(E):
+            return TermEval(np.inf)
+        hess = [(self.Qe, H, "tissue")] if hessian else []
+        return TermEval(E, self.q, g, hess, info={"projected": True})
+
+
+class JointTerm:
+    """W_joints: 6-DoF compliant joints; slots pa, pb, ua0..2, ub0..2 carried by the bones."""
+    name = "joints"
+
+    def __init__(self, Q, trunk, t0, R0):
+        a, b = np.asarray(trunk.joint_bone_a), np.asarray(trunk.joint_bone_b)
+        nj = len(a)
+        self.kt, self.kr = trunk.joint_k_translation, trunk.joint_k_rotation
+        anchor, frame = trunk.joint_anchor, trunk.joint_frame
+        to_local = lambda bone, v: np.einsum("nji,nj->ni", R0[bone], v)  # R0ᵀ v
+        pa = Q.add_bone(a, to_local(a, anchor - t0[a]))
+        pb = Q.add_bone(b, to_local(b, anchor - t0[b]))
+        ua = [Q.add_bone(a, to_local(a, frame[:, i]), vector=True) for i in range(3)]
+        ub = [Q.add_bone(b, to_local(b, frame[:, i]), vector=True) for i in range(3)]
+        self.Qe = np.stack([pa, pb] + ua + ub, axis=1) if nj else np.zeros((0, 8), int)
+
+    def static_elements(self):
+        return [self.Qe]
+
+    def evaluate(self, Y, state, gradient, hessian, project):
+        if len(self.Qe) == 0:
+            return TermEval(0.0)
+        y = Y[self.Qe]
+        E, g, H = joint_terms(y[:, 0], y[:, 1], y[:, 2:5], y[:, 5:8], self.kt, self.kr, hessian=hessian)
+        return TermEval(float(E.sum()), self.Qe.ravel(), g.reshape(-1, 3),
+                        [(self.Qe, H, "joints")] if hessian else [])
+
+
+class LoadTerm:
+    """Applied forces (at a bone's origin) and pure moments on named bones."""
+    name = "loads"
+
+    def __init__(self, Q, bones, forces, moments, R0):
+        bones = np.asarray(bones, int)
+        self.F, self.M = np.asarray(forces, float).reshape(-1, 3), np.asarray(moments, float).reshape(-1, 3)
+        self.qp = Q.add_bone(bones, np.zeros((len(bones), 3)))
+        eye = np.eye(3)
+        self.qu = np.stack([Q.add_bone(bones, np.einsum("nji,j->ni", R0[bones], eye[i]), vector=True)
+                            for i in range(3)], axis=1)
+
+    def static_elements(self):
+        return [self.qp[:, None], self.qu]
+
+    def evaluate(self, Y, state, gradient, hessian, project):
+        Ef, gf, Hf = applied_force_terms(Y[self.qp], self.F)
+        Em, gm, Hm = applied_moment_terms(Y[self.qu], self.M)
+        idx = np.concatenate([self.qp, self.qu.ravel()])
+        g = np.concatenate([gf.reshape(-1, 3), gm.reshape(-1, 3)])
+        hess = [(self.qu, Hm, "loads_m")] if hessian else []
+        return TermEval(float(np.sum(Ef) + np.sum(Em)), idx, g, hess)
+
+
+class BraceMap:
+    """Brace points X(q; p): design transform of reference points, then the brace pose."""
+
+    def __init__(self, ref_points, half, heights, center_x, hinge_point, p):
+        from . import brace as brace_geo
+        self.geo = brace_geo
+        self.ref, self.half = np.asarray(ref_points, float), np.asarray(half)
+        self.heights, self.center_x = np.asarray(heights, float), float(center_x)
+        self.hinge = np.asarray(hinge_point, float)
+        self.n_points = len(self.ref)
+        self.set_design(p)
+
+    def set_design(self, p):
+        self.p = np.asarray(p, float).copy()
+        self.d, self.dd_dp = self.geo.design_transform(self.ref, self.p, self.heights, self.center_x)
+
+    def evaluate(self, q, second=False):
+        return self.geo.brace_point_derivatives(q, self.d, self.dd_dp, self.half, self.hinge)
+
+
+class ContactTerm:
+    """W_contact = Σ_k ½ k_c w_k neg(φ(X_k))²: brace quadrature points vs the deformed trunk.
+
+    φ is piecewise affine over the tets, so its gradient jumps across tet faces and a W that
+    re-locates points at every evaluation has kinks where Newton cannot converge. Instead each
+    quadrature point keeps the tet it was located in (its "assignment") for a whole Newton
+    solve, with φ the affine extension of that tet's field: W is then smooth within the solve
+    and the derivatives are exactly those of the value used. Between solves `reassign` moves
+    points that left their tet by more than `slack` (in barycentric units) or entered the
+    trunk, and the solve is repeated until no assignment changes (Evaluator.equilibrium).
+    """
+    name = "contact"
+
+    def __init__(self, brace_q, weights, node_q, tets, phi, k_c, layer_depth, slack=0.05):
+        self.bq, self.w = brace_q, np.asarray(weights, float)
+        self.node_q, self.tets, self.phi, self.k = node_q, np.asarray(tets, np.int64), phi, float(k_c)
+        cand = contact_energy.surface_layer_tets(self.tets, phi, layer_depth)
+        self.locator = contact_energy.TetLocator(self.tets, cand)
+        self.assign = np.full(len(brace_q), -1)
+        self.slack = float(slack)
+        self.last = None
+
+    def static_elements(self):
+        return []  # dynamic; the pattern covers it (dense brace rows + the tets' own blocks)
+
+    def reassign(self, Y):
+        """Update assignments for the configuration Y; returns how many changed."""
+        xn, X = Y[self.node_q], Y[self.bq]
+        a = self.assign
+        redo = a < 0
+        has = np.flatnonzero(a >= 0)
+        if len(has):
+            G, _ = contact_energy.barycentric_gradients(xn[self.tets[a[has]]])
+            b = contact_energy._bary(G, xn[self.tets[a[has], 0]], X[has])
+            redo[has[~(b.min(axis=1) >= -self.slack)]] = True
+        idx = np.flatnonzero(redo)
+        if len(idx) == 0:
+            return 0
+        t_new, _ = self.locator.locate(xn, X[idx])
+        # a point that left its tet but lies in no candidate tet is outside the trunk
+        changed = int(np.sum(t_new != a[idx]))
+        a[idx] = t_new
+        return changed
+
+    def evaluate(self, Y, state, gradient, hessian, project):
+        xn, X = Y[self.node_q], Y[self.bq]
+        r = contact_energy.contact_terms(X, self.w, xn, self.tets, self.phi, self.assign, self.k, hessian=hessian)
+        self.last = r
+        act = r["active"]
+        Qe = np.concatenate([self.bq[act][:, None], self.node_q[r["tets"]]], axis=1)
+        hess = [(Qe, r["H"], None)] if hessian and len(act) else []
+        return TermEval(float(r["energy"]), Qe.ravel(), r["grad"].reshape(-1, 3), hess,
+                        info={"Qe": Qe, "grad_e": r["grad"], "H_e": r.get("H"), "result": r})
+
+
+class StrapTerm:
+    """W_strap = ½ k Σ ‖X_left − X_right‖² (zero rest length)."""
+    name = "strap"
+
+    def __init__(self, left_q, right_q, k):
+        self.Qe = np.stack([left_q, right_q], axis=1)
+        self.k = float(k)
+
+    def static_elements(self):
+        return [self.Qe]
+
+    def evaluate(self, Y, state, gradient, hessian, project):
+        E, g, H = strap_terms(Y[self.Qe[:, 0]], Y[self.Qe[:, 1]], self.k)
+        return TermEval(float(np.sum(E)), self.Qe.ravel(), g.reshape(-1, 3),
+                        [(self.Qe, H, "strap")] if hessian else [],
+                        info={"Qe": self.Qe, "grad_e": g, "H_e": H})
+
+
+class RegTerm:
+    """W_reg = ½ Σ k_i q_i² on the brace DoFs (directly in DoF space)."""
+    name = "reg"
+
+    def __init__(self, k):
+        self.k = np.asarray(k, float)
+
+    def static_elements(self):
+        return []
+
+    def evaluate(self, Y, state, gradient, hessian, project):
+        E, g, H = regularization_terms(state.q, self.k)
+        ev = TermEval(float(E))
+        ev.dof = (np.arange(7), g, H if hessian else None)
+        return ev
+
+
+class Model:
+    """The scene's System plus everything needed to read results back out."""
+
+    def __init__(self, trunk, cfg, brace=None, design=None):
+        comps = cfg["scene"]["components"]
+        self.trunk, self.cfg = trunk, cfg
+        t0, R0 = trunk.rest_translation, trunk.rest_rotation
+        self.with_tissue = "tissue" in comps and len(trunk.tets) > 0
+        self.with_brace = brace is not None and "brace" in comps
+        nodes = trunk.nodes if self.with_tissue else np.zeros((0, 3))
+        node_bone = np.asarray(trunk.attached_bone if self.with_tissue else np.zeros(0, int))
+        node_local = np.zeros_like(nodes)
+        att = node_bone >= 0
+        node_local[att] = np.einsum("nji,nj->ni", R0[node_bone[att]], nodes[att] - t0[node_bone[att]])
+        self.node_bone, self.node_local = node_bone, node_local
+        layout = Layout(7 if self.with_brace else 0, ~np.asarray(trunk.fixed, bool), node_bone < 0)
+        Q = Quantities(layout)
+        node_q = Q.add_nodes(node_bone, node_local)
+        terms = []
+        if self.with_tissue:
+            m = trunk.material
+            terms.append(TissueTerm(node_q, nodes, trunk.tets, float(m["mu_Pa"]), float(m["lambda_Pa"])))
+        terms.append(JointTerm(Q, trunk, t0, R0))
+        loads = cfg["scene"]["loads"] or []
+        if loads:
+            bones = [self._bone(l.get("bone")) for l in loads]
+            terms.append(LoadTerm(Q, bones, [l.get("force_N", [0, 0, 0]) for l in loads],
+                                  [l.get("moment_Nm", [0, 0, 0]) for l in loads], R0))
+        spine = np.asarray(trunk.spine_bone_index)
+        self.q_sup = Q.add_bone(spine, trunk.endplate_sup, vector=True)
+        self.q_inf = Q.add_bone(spine, trunk.endplate_inf, vector=True)
+        if self.with_brace:
+            self.brace = brace
+            nq, ns = len(brace["quad_points"]), len(brace["strap_left"])
+            ref = np.vstack([brace["quad_points"], brace["strap_left"], brace["strap_right"]])
+            half = np.concatenate([brace["quad_half"], np.zeros(ns, int), np.ones(ns, int)])
+            p = brace["design_initial"] if design is None else design
+            self.brace_map = BraceMap(ref, half, brace["heights"], brace["center_x"], brace["hinge_point"], p)
+            bq = Q.add_brace(self.brace_map)
+            self.brace_quad_q = bq[:nq]
+            c = cfg["contact"]
+            self.contact = ContactTerm(bq[:nq], brace["quad_weights"], node_q, trunk.tets, brace["node_phi"],
+                                       c["k_contact_N_per_m3"], c["layer_depth_m"])
+            from .brace import regularization_stiffness, resolve_brace_config
+            bcfg = resolve_brace_config(cfg["brace"] or {})
+            terms += [self.contact, StrapTerm(bq[nq:nq + ns], bq[nq + ns:], bcfg["k_strap_N_per_m"]),
+                      RegTerm(regularization_stiffness(bcfg))]
+        Q.finalize()
+        self.layout, self.Q = layout, Q
+        self.system = System(layout, Q, terms, node_bone, node_local)
+
+    def _bone(self, name):
+        from .errors import ConfigError
+        if name not in self.trunk.bone_names:
+            raise ConfigError("pipeline", "scene.loads.bone", f"unknown bone {name!r}")
+        return self.trunk.bone_names.index(name)
+
+    def rest_state(self):
+        t = self.trunk
+        nodes = t.nodes if self.with_tissue else np.zeros((0, 3))
+        return State(np.zeros(7 if self.with_brace else 0), t.rest_translation.copy(),
+                     t.rest_rotation.copy(), nodes.copy())
+
+    def set_design(self, p):
+        self.brace_map.set_design(p)

@@ -1,0 +1,65 @@
+"""Shared by simulate/optimize/gradcheck: open a stage file as a Model, write /state, /metrics."""
+import numpy as np
+
+from .bracefile import read_brace
+from .errors import InputError
+from .model import Model
+from .stagefile import check_finite, write_strings
+from .trunk import read_trunk
+
+
+def model_from_file(f, cfg, design=None):
+    trunk = read_trunk(f)
+    brace = read_brace(f) if ("brace" in f and "brace" in cfg["scene"]["components"]) else None
+    if brace is not None and design is not None:
+        check_design(design, brace, f.filename)
+    return Model(trunk, cfg, brace=brace, design=design)
+
+
+def parse_design(text, source="--design"):
+    """'s1,s2,s3,e1,e2,e3' -> array; finite numbers only."""
+    try:
+        p = np.array([float(v) for v in text.split(",")])
+    except ValueError:
+        raise InputError(source, "", f"expected comma-separated numbers, got {text!r}") from None
+    if not np.all(np.isfinite(p)):
+        raise InputError(source, "", f"expected finite numbers, got {text!r}")
+    return p
+
+
+def check_design(p, brace, source):
+    b = brace["design_bounds"]
+    if len(p) != len(b):
+        raise InputError("--design", "", f"expected {len(b)} values (s1..sK, e1..eK), got {len(p)}")
+    if np.any(b[:, 0] > b[:, 1]):
+        raise InputError(source, "/brace/design_bounds", "lower bound above upper bound")
+    out = (p < b[:, 0] - 1e-12) | (p > b[:, 1] + 1e-12)
+    if out.any():
+        k = int(np.flatnonzero(out)[0])
+        raise InputError("--design", f"p[{k}]", f"value {p[k]:g} outside its bounds [{b[k, 0]:g}, {b[k, 1]:g}]")
+
+
+def write_state(f, model, state, metrics, pressure=None, design=None, gradient=None):
+    s = f.create_group("state")
+    if model.with_brace:
+        from .brace import brace_points
+        bm = model.brace_map
+        s["design"] = bm.p
+        g = s.create_group("brace")
+        geo = model.brace
+        from .brace import design_transform
+        d, _ = design_transform(geo["vertices"], bm.p, bm.heights, bm.center_x)
+        g["vertices"] = brace_points(state.q, d, geo["half"], bm.hinge)
+        g["dofs"] = state.q
+        if pressure is not None:
+            g["pressure_Pa"] = pressure
+    bones = s.create_group("bones")
+    bones["translation"], bones["rotation"] = state.t, state.R
+    s.create_group("tissue")["nodes"] = state.x
+    if gradient is not None:
+        s["gradient"] = gradient
+    check_finite({"/state/bones/translation": state.t, "/state/tissue/nodes": state.x}, f.filename)
+    m = f.create_group("metrics")
+    for k, v in metrics.items():
+        if not k.startswith("_"):
+            m.attrs[k] = str(v) if isinstance(v, (str, np.str_)) else v

@@ -1,0 +1,309 @@
+"""Synthetic anatomy (DESIGN.md 3.2): Cobb, skin, samples, joints, determinism."""
+import numpy as np
+import pytest
+import trimesh
+from scipy.spatial import cKDTree
+
+from brace_cli.anatomy import (ANATOMY_DEFAULTS, VERTEBRAE, anatomy_config,
+                               build_anatomy)
+from brace_cli.cobb import cobb_angle
+
+
+def subj(sid, h, cobb, apex, up, lo, side="right", age=12, sec=None):
+    d = {"id": sid, "sex": "female", "age_years": age, "height_cm": h,
+         "curve": {"cobb_deg": cobb, "apex": apex, "upper_end": up, "lower_end": lo,
+                   "convex_side": side}, "seed": 0}
+    if sec is not None:
+        d["secondary_curves"] = sec
+    return d
+
+
+# Table 1 of the paper (female, age, height, Cobb); apex/ends chosen plausibly
+COHORT = [
+    subj("S1", 157, 28.9, "T8", "T5", "T12", age=10),
+    subj("S2", 179, 5.5, "T9", "T6", "T11", age=11),
+    subj("S3", 168, 13.5, "T12", "T9", "L2", age=13),
+    subj("S4", 150, 22.8, "T8", "T5", "T11", age=11),
+    subj("S5", 164, 16.5, "L2", "T11", "L4", age=13),
+]
+EXTRA = [
+    subj("lumbar_left", 164, 40.0, "L2", "T12", "L4", "left"),
+    subj("thoracolumbar", 160, 25.0, "T12", "T10", "L3", "right"),
+    subj("to_L5", 160, 20.0, "L3", "T12", "L5", "right"),
+    subj("from_T1_left", 157, 15.0, "T3", "T1", "T6", "left"),
+    subj("h140_c5_left", 140, 5.0, "T8", "T5", "T12", "left"),
+    subj("h190_c60", 190, 60.0, "T8", "T5", "T12", "right"),
+    subj("c60_lumbar_left", 150, 60.0, "L2", "T11", "L4", "left"),
+    subj("double", 157, 30.0, "T8", "T5", "T11", "right",
+         sec=[{"cobb_deg": 20.0, "apex": "L2", "upper_end": "T11", "lower_end": "L4",
+               "convex_side": "left"}]),
+]
+ALL = COHORT + EXTRA
+_CACHE = {}
+
+
+def build(s):
+    if s["id"] not in _CACHE:
+        _CACHE[s["id"]] = build_anatomy(s, ANATOMY_DEFAULTS)
+    return _CACHE[s["id"]]
+
+
+def ids(cases):
+    return [c["id"] for c in cases]
+
+
+# ---------------------------------------------------------------- independent geometry
+
+def winding(points, V, F):
+    """Winding number by the Van Oosterom-Strackee solid angle (independent of the module)."""
+    T = V[F][None] - points[:, None, None, :]
+    a, b, c = T[:, :, 0], T[:, :, 1], T[:, :, 2]
+    la, lb, lc = (np.linalg.norm(x, axis=-1) for x in (a, b, c))
+    num = np.sum(a * np.cross(b, c), -1)
+    den = (la * lb * lc + np.sum(a * b, -1) * lc + np.sum(b * c, -1) * la
+           + np.sum(c * a, -1) * lb)
+    return np.arctan2(num, den).sum(1) / (2 * np.pi)
+
+
+def skin_distance(points, V, F):
+    """Distance to the nearest skin triangle using trimesh's closest-point routine."""
+    tri = V[F]
+    n, m = len(points), len(F)
+    q = trimesh.triangles.closest_point(np.repeat(tri[None], n, 0).reshape(-1, 3, 3),
+                                        np.repeat(points, m, 0))
+    return np.linalg.norm(q.reshape(n, m, 3) - points[:, None], axis=-1).min(1)
+
+
+def ray_hit(origin, direction, V, F):
+    """Distance along a ray to the nearest triangle (Moller-Trumbore)."""
+    A, B, C = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    e1, e2 = B - A, C - A
+    p = np.cross(direction, e2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return _mt(origin, direction, A, e1, e2, p)
+
+
+def _mt(origin, direction, A, e1, e2, p):
+    det = np.sum(e1 * p, 1)
+    s = origin - A
+    u = np.sum(s * p, 1) / det
+    q = np.cross(s, e1)
+    v = np.sum(direction * q, 1) / det
+    t = np.sum(e2 * q, 1) / det
+    ok = (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0)
+    return t[ok].min()
+
+
+# ---------------------------------------------------------------- Cobb and curve shape
+
+@pytest.mark.parametrize("s", ALL, ids=ids(ALL))
+def test_cobb_and_end_vertebrae(s):
+    A = build(s)
+    ang, i, j = cobb_angle(A.rest_rotation[A.spine_bone_index], A.endplate_sup,
+                           A.endplate_inf)
+    assert abs(np.degrees(ang) - s["curve"]["cobb_deg"]) < 0.05
+    assert VERTEBRAE[i] == s["curve"]["upper_end"]
+    assert VERTEBRAE[j] == s["curve"]["lower_end"]
+    # the apex is the most laterally displaced vertebra of the main curve, toward
+    # the convex side (right = -x)
+    x = A.vertebra_centres[:, 0]
+    up, lo = VERTEBRAE.index(s["curve"]["upper_end"]), VERTEBRAE.index(s["curve"]["lower_end"])
+    k = up + int(np.argmax(np.abs(x[up:lo + 1])))
+    assert VERTEBRAE[k] == s["curve"]["apex"]
+    sign = -1.0 if s["curve"]["convex_side"] == "right" else 1.0
+    assert sign * x[k] > 0
+    # apical axial rotation toward the convexity: body anterior axis leans to that side
+    z_axis = A.rest_rotation[k][:, 2]
+    assert sign * z_axis[0] > 0
+
+
+def test_spine_length_and_sizes():
+    s = COHORT[0]
+    A = build(s)
+    H = s["height_cm"] / 100
+    c = A.vertebra_centres
+    step = np.linalg.norm(np.diff(c, axis=0), axis=1)
+    assert np.all(np.diff(step) > 0)          # segments grow T1 -> L5
+    # T1 centre to S1 origin along the polyline, plus half of T1, about 0.27 H
+    length = step.sum() + np.linalg.norm(c[-1]) + 0.5 * step[0]
+    assert 0.25 * H < length < 0.29 * H
+    # sagittal profile: kyphosis T4-T12 and lordosis L1-L5 from the body y axes
+    ey = A.rest_rotation[:17, :, 1]
+    g = np.degrees(np.arctan2(ey[:, 2], ey[:, 1]))
+    assert g[3] - g[11] == pytest.approx(35.0, abs=1.5)
+    assert g[16] - g[12] == pytest.approx(45.0, abs=1.5)
+
+
+def test_secondary_curve_validation():
+    bad = subj("bad", 157, 20.0, "T8", "T5", "T11", sec=[
+        {"cobb_deg": 25.0, "apex": "L2", "upper_end": "T11", "lower_end": "L4",
+         "convex_side": "left"}])
+    with pytest.raises(ValueError, match="main curve"):
+        build_anatomy(bad, ANATOMY_DEFAULTS)
+    overlap = subj("ov", 157, 30.0, "T8", "T5", "T12", sec=[
+        {"cobb_deg": 10.0, "apex": "L1", "upper_end": "T10", "lower_end": "L3",
+         "convex_side": "left"}])
+    with pytest.raises(ValueError, match="overlap"):
+        build_anatomy(overlap, ANATOMY_DEFAULTS)
+    with pytest.raises(ValueError):
+        build_anatomy(subj("x", 157, 20.0, "T4", "T5", "T12"), ANATOMY_DEFAULTS)
+
+
+def test_config_merge():
+    cfg = anatomy_config({"skin": {"n_around": 20}})
+    assert cfg["skin"]["n_around"] == 20
+    assert ANATOMY_DEFAULTS["skin"]["n_around"] == 24        # defaults untouched
+    with pytest.raises(KeyError, match="skin.n_arond"):
+        anatomy_config({"skin": {"n_arond": 20}})
+    with pytest.raises(KeyError, match="bogus"):
+        anatomy_config({"bogus": 1})
+    A = build_anatomy(COHORT[0], cfg)
+    assert len(A.skin_faces) == 2 * 20 * (cfg["skin"]["n_levels"] - 1) + 2 * 20
+
+
+# ---------------------------------------------------------------- skin
+
+@pytest.mark.parametrize("s", ALL, ids=ids(ALL))
+def test_skin_closed_manifold_outward(s):
+    A = build(s)
+    m = trimesh.Trimesh(A.skin_vertices, A.skin_faces, process=False)
+    assert m.is_watertight and m.is_winding_consistent
+    assert m.volume > 0
+    assert 500 <= len(A.skin_faces) <= 700
+    y = A.skin_vertices[:, 1]
+    assert -0.08 <= y.min() <= -0.04
+    assert y.max() > A.vertebra_centres[0, 1]
+
+
+def test_skin_dimensions_157cm():
+    A = build(COHORT[0])
+    V = A.skin_vertices
+    na = ANATOMY_DEFAULTS["skin"]["n_around"]
+    lev = A.skin_level_y
+    sec = [V[l * na:(l + 1) * na] for l in range(len(lev))]
+    chest = sec[int(np.argmin(np.abs(lev - A.landmarks_y["chest"])))]
+    waist = sec[int(np.argmin(np.abs(lev - A.landmarks_y["waist"])))]
+    assert 0.24 <= np.ptp(chest[:, 0]) <= 0.27
+    assert 0.16 <= np.ptp(chest[:, 2]) <= 0.19
+    assert 0.21 <= np.ptp(waist[:, 0]) <= 0.24
+    assert np.ptp(sec[-1][:, 0]) < 0.6 * np.ptp(chest[:, 0])   # narrows to the neck
+    # vertebral bodies 3-6 cm in front of the back skin
+    for name in ("T3", "T8", "L1", "L4"):
+        c = A.vertebra_centres[VERTEBRAE.index(name)]
+        assert 0.03 <= ray_hit(c, np.array([0, 0, -1.0]), V, A.skin_faces) <= 0.06
+
+
+def test_rib_hump_on_convex_side():
+    A = build(COHORT[0])                     # right convex thoracic
+    names = A.bone_names
+    apex_ribs = [names.index("rib8_L"), names.index("rib8_R")]
+    zmin = [A.sample_points[A.sample_bone == b][:, 2].min() for b in apex_ribs]
+    assert zmin[1] < zmin[0] - 0.005         # right (convex) rib further back
+    # the skin's back is further posterior on the right than on the left at the apex
+    V = A.skin_vertices
+    y = A.landmarks_y["apex"]
+    c = A.vertebra_centres[VERTEBRAE.index("T8")]
+    back_r = ray_hit(c + [-0.06, 0, 0], np.array([0, 0, -1.0]), V, A.skin_faces)
+    back_l = ray_hit(c + [0.06, 0, 0], np.array([0, 0, -1.0]), V, A.skin_faces)
+    assert back_r > back_l + 0.003
+    assert abs(y - c[1]) < 1e-12
+
+
+# ---------------------------------------------------------------- bones and samples
+
+@pytest.mark.parametrize("s", ALL, ids=ids(ALL))
+def test_samples_inside_and_separated(s):
+    A = build(s)
+    P, b = A.sample_points, A.sample_bone
+    assert 600 <= len(P) <= 1500
+    assert np.all(winding(P, A.skin_vertices, A.skin_faces) > 0.5)
+    assert skin_distance(P, A.skin_vertices, A.skin_faces).min() >= 0.01 - 1e-9
+    pairs = cKDTree(P).query_pairs(0.005, output_type="ndarray")
+    if len(pairs):
+        assert np.all(b[pairs[:, 0]] == b[pairs[:, 1]])
+    assert set(np.unique(b)) == set(range(43))     # every bone carries points
+
+
+def test_bones():
+    A = build(COHORT[0])
+    assert len(A.bone_names) == 43
+    assert A.bone_names[:17] == VERTEBRAE
+    assert A.bone_names[17:19] == ["rib1_L", "rib1_R"] and A.bone_names[40] == "rib12_R"
+    assert A.bone_names[41] == "sternum" and A.bone_names[42] == "pelvis"
+    assert A.bone_kind.count("vertebra") == 17 and A.bone_kind.count("rib") == 24
+    assert np.flatnonzero(A.fixed).tolist() == [42]
+    R = A.rest_rotation
+    np.testing.assert_allclose(R @ np.swapaxes(R, 1, 2), np.tile(np.eye(3), (43, 1, 1)),
+                               atol=1e-12)
+    np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=1e-12)
+    np.testing.assert_array_equal(A.vertebra_centres, A.rest_translation[:17])
+    np.testing.assert_allclose(np.linalg.norm(A.endplate_sup, axis=1), 1.0)
+    # ribs: left ribs on +x, sternum anterior of the spine, pelvis below L5
+    for k in range(1, 13):
+        pl = A.sample_points[A.sample_bone == A.bone_names.index(f"rib{k}_L")]
+        pr = A.sample_points[A.sample_bone == A.bone_names.index(f"rib{k}_R")]
+        cx = A.vertebra_centres[k - 1, 0]
+        assert pl[:, 0].max() > cx + 0.05 and pr[:, 0].min() < cx - 0.05
+    st = A.sample_points[A.sample_bone == 41]
+    assert st[:, 2].min() > A.vertebra_centres[:, 2].max() + 0.05
+    pel = A.sample_points[A.sample_bone == 42]
+    assert pel[:, 1].max() < A.vertebra_centres[VERTEBRAE.index("L4"), 1]  # iliac crest
+    assert pel[:, 1].min() < -0.02                                          # sacrum
+
+
+def test_deterministic():
+    s = COHORT[2]
+    A1 = build_anatomy(s, ANATOMY_DEFAULTS)
+    A2 = build_anatomy(s, anatomy_config(None))
+    for f in ("rest_translation", "rest_rotation", "sample_points", "sample_bone",
+              "skin_vertices", "skin_faces", "joint_anchor", "joint_frame",
+              "joint_k_rotation", "joint_k_translation", "endplate_sup"):
+        np.testing.assert_array_equal(getattr(A1, f), getattr(A2, f))
+
+
+# ---------------------------------------------------------------- joints
+
+@pytest.mark.parametrize("s", [COHORT[0], EXTRA[5]], ids=["S1", "h190_c60"])
+def test_joints(s):
+    A = build(s)
+    nj = len(A.joint_kind)
+    assert A.joint_kind.count("intervertebral") == 16
+    assert A.joint_kind.count("lumbosacral") == 1
+    assert A.joint_kind.count("costovertebral") == 24
+    assert A.joint_kind.count("costosternal") == 20
+    for arr in (A.joint_bone_a, A.joint_bone_b):
+        assert arr.shape == (nj,) and arr.min() >= 0 and arr.max() < 43
+    assert np.all(A.joint_bone_a != A.joint_bone_b)
+    Fr = A.joint_frame
+    np.testing.assert_allclose(Fr @ np.swapaxes(Fr, 1, 2), np.tile(np.eye(3), (nj, 1, 1)),
+                               atol=1e-10)
+    np.testing.assert_allclose(np.linalg.det(Fr), 1.0, atol=1e-10)
+    # row 1 along the spine (up-ish) and row 2 anterior-ish
+    assert np.all(Fr[:, 1, 1] > 0.7) and np.all(Fr[:, 2, 2] > 0.7)
+    assert np.all(winding(A.joint_anchor, A.skin_vertices, A.skin_faces) > 0.5)
+    assert np.all(A.joint_k_translation >= 1e3) and np.all(A.joint_k_rotation > 0)
+    iv = [i for i, k in enumerate(A.joint_kind) if k == "intervertebral"]
+    assert [(A.joint_bone_a[i], A.joint_bone_b[i]) for i in iv] == [(i, i + 1) for i in range(16)]
+    ls = A.joint_kind.index("lumbosacral")
+    assert (A.joint_bone_a[ls], A.joint_bone_b[ls]) == (16, 42)
+    # disc anchors lie between the two vertebra centres
+    c = A.vertebra_centres
+    for n, i in enumerate(iv):
+        assert c[n + 1, 1] < A.joint_anchor[i, 1] < c[n, 1]
+    # costosternal: ribs 1-7 stiffer than 8-10
+    cs = [i for i, k in enumerate(A.joint_kind) if k == "costosternal"]
+    ribk = [int(A.bone_names[A.joint_bone_a[i]][3:].split("_")[0]) for i in cs]
+    kt = A.joint_k_translation[cs, 0]
+    assert min(kt[np.array(ribk) <= 7]) > max(kt[np.array(ribk) >= 8])
+    assert all(A.joint_bone_b[i] == 41 for i in cs)
+
+
+def test_thoracic_stiffness_reasoning():
+    # segment with ribs reaches the in-vitro ROM: k_spine / (1 - r) = M / ROM
+    A = build(COHORT[0])
+    j = ANATOMY_DEFAULTS["joints"]
+    r = j["rib_cage_rom_reduction_fraction"]
+    k_lb_T3 = A.joint_k_rotation[2, 2]
+    rom_deg = np.degrees(j["test_moment_Nm"] / (k_lb_T3 / (1 - r)))
+    assert rom_deg == pytest.approx(5.5)
+    assert 50 < k_lb_T3 < 80

@@ -1,0 +1,81 @@
+"""Assembly through the chain rule: total energy, gradient and Hessian in DoF space."""
+import numpy as np
+import pytest
+
+from brace_cli.model import Model
+from brace_cli.newton import SolverSettings, solve
+from toy import toy_config, toy_trunk
+
+
+def perturbed(model, rng, scale=0.01):
+    s = model.rest_state()
+    dx = rng.normal(size=model.layout.n) * scale
+    nb = model.layout.n_brace
+    return model.system.apply(s, dx)
+
+
+def energy_remainders(system, state, d, order, hs):
+    ev = system.evaluate(state, gradient=True, hessian=order >= 2, project=False)
+    E0, g = ev["energy"], ev["grad"]
+    Hd = ev["hessian"] @ d if order >= 2 else None
+    out = []
+    for h in hs:
+        E = system.evaluate(system.apply(state, h * d), gradient=False)["energy"]
+        r = E - E0 - h * g @ d
+        if order >= 2:
+            r -= 0.5 * h * h * d @ Hd
+        out.append(abs(r))
+    return np.array(out)
+
+
+@pytest.fixture(scope="module")
+def model():
+    return Model(toy_trunk(), toy_config())
+
+
+def test_toy_layout_counts(model):
+    L = model.layout
+    assert L.n_brace == 0
+    assert L.bone_free.sum() == 2
+    assert L.n == 12 + 3 * int((model.node_bone < 0).sum())
+
+
+@pytest.mark.parametrize("order,rate", [(1, 2.0), (2, 3.0)])
+def test_energy_taylor_in_dof_space(model, order, rate):
+    """E(x ⊕ h d) − E − h gᵀd = O(h²); minus ½h² dᵀHd = O(h³): chart, chain rule, geometric term."""
+    rng = np.random.default_rng(1)
+    state = perturbed(model, rng)
+    hs = 1e-3 * 0.5 ** np.arange(6)
+    for direction in range(3):
+        d = rng.normal(size=model.layout.n)
+        if direction == 2:  # the gradient direction
+            d = model.system.evaluate(state)["grad"]
+            d /= np.abs(d).max()
+        rem = energy_remainders(model.system, state, d, order, hs)
+        rates = np.log2(rem[:-1] / rem[1:])
+        assert np.median(rates) == pytest.approx(rate, abs=0.15), (rem, rates)
+
+
+def test_rotation_only_direction(model):
+    """A pure bone-rotation direction (where only the geometric term and -[w]x act): O(h³)."""
+    rng = np.random.default_rng(2)
+    state = perturbed(model, rng, 0.01)
+    sysm = model.system
+    d = np.zeros(model.layout.n)
+    b = model.layout.bone_dof[1]
+    d[b + 3:b + 6] = rng.normal(size=3)
+    hs = 1e-3 * 0.5 ** np.arange(5)
+    rem = energy_remainders(sysm, state, d, 2, hs)
+    assert np.median(np.log2(rem[:-1] / rem[1:])) == pytest.approx(3.0, abs=0.15)
+
+
+def test_newton_converges_quadratically(model):
+    cfg_loads = toy_config(loads=[{"bone": "B", "force_N": [3.0, 0.0, 0.0]}])
+    m = Model(toy_trunk(), cfg_loads)
+    state, info = solve(m.system, m.rest_state(), SolverSettings(tolerance_N=1e-9, exact_below_N=10.0))
+    assert info.converged and info.residual_N <= 1e-9
+    r = np.array(info.residuals)
+    # once in the quadratic regime each residual is below C r_prev^2 (ratios shrink fast)
+    tail = r[-4:]
+    assert tail[-1] < 1e-3 * tail[-3], r
+    assert state.t[2, 0] > 0  # the load pushes B toward +x
