@@ -33,12 +33,42 @@ test: $(STAMP)
 	$(VENV)/bin/python -m pytest -q
 
 # --- the cohort: one chain of stage files per subject -------------------------------
-MESHES := $(SUBJECTS:%=$(WORK)/%/mesh.h5)
+# mesh -> init-brace -> simulate (initial design) -> optimize (adjoint, and fd baseline) -> report
+OPTS    := $(SUBJECTS:%=$(WORK)/%/opt.h5)
+FDOPTS  := $(SUBJECTS:%=$(WORK)/%/opt_fd.h5)
+FD      ?= 1
+ifeq ($(FD),1)
+REPORT_INPUTS := $(OPTS) $(FDOPTS)
+else
+REPORT_INPUTS := $(OPTS)
+endif
 
-cohort: $(STAMP) $(MESHES)
+cohort: $(RESULTS)/cobb.csv
+	@echo "cohort done: tables and figures in $(RESULTS)/"
 
-$(WORK)/%/mesh.h5: subjects/%.yaml $(PIPELINE) $(STAMP)
+$(WORK)/%/mesh.h5: subjects/%.yaml $(PIPELINE) | $(STAMP)
 	$(BRACE) mesh $< -o $@ --pipeline $(PIPELINE) $(SETFLAGS)
+
+$(WORK)/%/brace.h5: $(WORK)/%/mesh.h5
+	$(BRACE) init-brace $< -o $@
+
+$(WORK)/%/sim.h5: $(WORK)/%/brace.h5
+	$(BRACE) simulate $< -o $@ --gradient
+
+$(WORK)/%/opt.h5: $(WORK)/%/sim.h5
+	$(BRACE) optimize $< -o $@ --gradient adjoint
+
+$(WORK)/%/opt_fd.h5: $(WORK)/%/sim.h5
+	$(BRACE) optimize $< -o $@ --gradient fd
+
+$(RESULTS)/cobb.csv: $(REPORT_INPUTS)
+	$(BRACE) report $(OPTS) -o $(RESULTS)
+	@for s in $(SUBJECTS); do $(BRACE) export $(WORK)/$$s/opt.h5 --vtu $(RESULTS)/$${s}_trunk.vtu --stl $(RESULTS)/$${s}_brace.stl || exit 1; done
+
+.PRECIOUS: $(WORK)/%/mesh.h5 $(WORK)/%/brace.h5 $(WORK)/%/sim.h5 $(WORK)/%/opt.h5 $(WORK)/%/opt_fd.h5
+
+bench: $(STAMP)
+	$(VENV)/bin/python benchmarks/run.py --out $(RESULTS)/bench.json
 
 clean:
 	rm -rf $(WORK) $(RESULTS)

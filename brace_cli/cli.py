@@ -75,3 +75,7 @@ def _register():
 
 
 _register()
+
+
+if __name__ == "__main__":
+    main()
