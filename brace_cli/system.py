@@ -271,16 +271,31 @@ class System:
         bd = np.arange(nb)
         self._brace_targets = P.locate(np.repeat(bd, nb), np.tile(bd, nb)).reshape(nb, nb) if nb else None
 
-    def targets(self, Q, key):
-        """Scatter targets of the DoF-space element matrices of elements Q (cached if static)."""
+    def plan(self, Q, key):
+        """How elements Q are scattered (cached per static key).
+
+        Elements whose quantities are all free tissue nodes need no Jacobian (J = I): their
+        3k x 3k matrices go straight into the pattern. The others are mapped with J_e, padded
+        to W = 6 DoFs per quantity (bones), or 7 if a brace point is involved.
+        """
         if key is not None and key in self._targets:
             return self._targets[key]
-        D = self._element_dofs(Q)
-        kW = D.shape[1]
-        t = self.pattern.locate(np.repeat(D, kW, axis=1), np.tile(D, (1, kW)))
+        kinds = self.Q.kind[Q]
+        free = np.all(kinds == FREE, axis=1)
+        W = 7 if np.any(kinds == BRACE) else 6
+        fi, mi = np.flatnonzero(free), np.flatnonzero(~free)
+        plan = {"free": fi, "mixed": mi, "W": W}
+        if len(fi):
+            D = self.Q.dofs[Q[fi]][:, :, :3].reshape(len(fi), -1)
+            k3 = D.shape[1]
+            plan["free_targets"] = self.pattern.locate(np.repeat(D, k3, axis=1), np.tile(D, (1, k3)))
+        if len(mi):
+            D = self.Q.dofs[Q[mi]][:, :, :W].reshape(len(mi), -1)
+            kW = D.shape[1]
+            plan["mixed_targets"] = self.pattern.locate(np.repeat(D, kW, axis=1), np.tile(D, (1, kW)))
         if key is not None:
-            self._targets[key] = t
-        return t
+            self._targets[key] = plan
+        return plan
 
     # -- evaluation ------------------------------------------------------------------------
     def evaluate(self, state, gradient=True, hessian=False, project=True, keep=False):
@@ -335,8 +350,14 @@ class System:
                     continue
                 if project and not ev.info.get("projected"):
                     H = project_psd(H)
-                targets.append(self.targets(Q, key).ravel())
-                values.append(element_to_dofs(Q, H, J).ravel())
+                plan = self.plan(Q, key)
+                if len(plan["free"]):
+                    targets.append(plan["free_targets"].ravel())
+                    values.append(H[plan["free"]].ravel())
+                if len(plan["mixed"]):
+                    mi = plan["mixed"]
+                    targets.append(plan["mixed_targets"].ravel())
+                    values.append(element_to_dofs(Q[mi], H[mi], J[:, :, :plan["W"]]).ravel())
             if getattr(ev, "dof", None) is not None and ev.dof[2] is not None:
                 idx = ev.dof[0]
                 targets.append(self.pattern.locate(np.repeat(idx, len(idx)), np.tile(idx, len(idx))))
