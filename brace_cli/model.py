@@ -123,7 +123,8 @@ class ContactTerm:
     """
     name = "contact"
 
-    def __init__(self, brace_q, weights, node_q, tets, phi, k_c, layer_depth, slack=0.05):
+    def __init__(self, brace_q, weights, node_q, tets, phi, k_c, layer_depth, slack=0.05, smoothing=0.0):
+        self.smoothing = float(smoothing)
         self.bq, self.w = brace_q, np.asarray(weights, float)
         self.node_q, self.tets, self.phi, self.k = node_q, np.asarray(tets, np.int64), phi, float(k_c)
         cand = contact_energy.surface_layer_tets(self.tets, phi, layer_depth)
@@ -156,7 +157,8 @@ class ContactTerm:
 
     def evaluate(self, Y, state, gradient, hessian, project):
         xn, X = Y[self.node_q], Y[self.bq]
-        r = contact_energy.contact_terms(X, self.w, xn, self.tets, self.phi, self.assign, self.k, hessian=hessian)
+        r = contact_energy.contact_terms(X, self.w, xn, self.tets, self.phi, self.assign, self.k,
+                                         hessian=hessian, smoothing=self.smoothing)
         self.last = r
         act = r["active"]
         Qe = np.concatenate([self.bq[act][:, None], self.node_q[r["tets"]]], axis=1)
@@ -242,7 +244,7 @@ class Model:
             self.brace_quad_q = bq[:nq]
             c = cfg["contact"]
             self.contact = ContactTerm(bq[:nq], brace["quad_weights"], node_q, trunk.tets, brace["node_phi"],
-                                       c["k_contact_N_per_m3"], c["layer_depth_m"])
+                                       c["k_contact_N_per_m3"], c["layer_depth_m"], smoothing=c["smoothing_m"])
             from .brace import regularization_stiffness, resolve_brace_config
             bcfg = resolve_brace_config(cfg["brace"] or {})
             terms += [self.contact, StrapTerm(bq[nq:nq + ns], bq[nq + ns:], bcfg["k_strap_N_per_m"]),

@@ -51,6 +51,7 @@ class Evaluator:
         self.solves = 0
         self.max_reassign = 12
         self.freeze_below_N = 1.0
+        self.freeze_contacts = False
         self.newton_iterations = 0
         self.t_solve = 0.0
 
@@ -63,6 +64,8 @@ class Evaluator:
         contact = getattr(self.model, "contact", None)
         iterations = 0
         refresh = None
+        if contact is not None and self.freeze_contacts:
+            contact = None  # keep the current assignments: the energy is one smooth function
         if contact is not None:  # far from equilibrium, follow the contacts at every iteration
             def refresh(s, residual):
                 if residual <= self.freeze_below_N:

@@ -51,6 +51,7 @@ def write_state(f, model, state, metrics, pressure=None, design=None, gradient=N
         d, _ = design_transform(geo["vertices"], bm.p, bm.heights, bm.center_x)
         g["vertices"] = brace_points(state.q, d, geo["half"], bm.hinge)
         g["dofs"] = state.q
+        g["contact_tet"] = model.contact.assign  # the frozen tet of each quadrature point
         if pressure is not None:
             g["pressure_Pa"] = pressure
     bones = s.create_group("bones")

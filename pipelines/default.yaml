@@ -7,8 +7,58 @@ scene:
   # applied loads: list of {bone: NAME, force_N: [fx, fy, fz], moment_Nm: [mx, my, mz]}
   loads: []
 
-# Overrides of brace_cli.anatomy.ANATOMY_DEFAULTS (synthetic skeleton, skin, joint stiffnesses).
-anatomy: null
+# Synthetic skeleton, skin and joint stiffnesses (brace_cli/anatomy.py; sources: docs/anatomy.md).
+anatomy:
+  spine: {length_T1_L5_over_height: 0.27, segment_weight_T1: 1.0, segment_weight_L5: 1.75, disc_fraction_of_segment: 0.22,
+    body_half_width_T1_over_height: 0.008, body_half_width_L5_over_height: 0.0135, body_depth_over_width: 0.8,
+    back_skin_to_body_centre_T1_over_height: 0.025, back_skin_to_body_centre_L5_over_height: 0.036, kyphosis_T4_T12_default_deg: 35.0,
+    lordosis_L1_L5_default_deg: 45.0, axial_rotation_apex_deg_per_cobb_deg: 0.3, cobb_tolerance_deg: 0.05}
+  ribs:
+    skin_margin_over_height: 0.013
+    head_gap_over_height: 0.005
+    tubercle_offset_over_height: 0.013
+    sternal_end_x_over_height: 0.0135
+    false_rib_end_x_over_height: [0.024, 0.033, 0.042]
+    false_rib_drop_levels: [2.4, 2.6, 2.8]
+    floating_rib_drop_levels: [1.5, 1.0]
+    floating_rib_end_angle_deg: [115.0, 95.0]
+    descent_exponent: 1.5
+    sample_spacing_over_height: 0.0115
+  sternum: {top_level: T2, bottom_level: T9, half_width_over_height: 0.006, skin_margin_over_height: 0.0095,
+    sample_spacing_over_height: 0.0115}
+  pelvis:
+    skin_margin_over_height: 0.013
+    crest_height_over_height: 0.022
+    wing_angles_deg: [30.0, 55.0, 80.0, 105.0, 125.0]
+    sacrum_depth_over_height: [0.006, 0.018, 0.028]
+  skin:
+    bottom_below_S1_over_height: 0.035
+    top_above_T1_over_height: 0.022
+    breadth_over_height: [0.168, 0.143, 0.163, 0.16, 0.132, 0.078]
+    depth_over_height: [0.112, 0.098, 0.108, 0.106, 0.094, 0.07]
+    superellipse_exponent: 2.4
+    lateral_shift_follow_fraction: 1.0
+    n_around: 24
+    n_levels: 12
+    rib_hump_clearance_over_height: 0.013
+    other_clearance_over_height: 0.0085
+  samples: {vertebra_ring_points: 8, vertebra_ring_height_fraction: 0.3, lamina_offset_over_height: 0.0055,
+    min_skin_distance_m: 0.01, min_other_bone_distance_m: 0.005}
+  joints:
+    thoracic_upper_lateral_bending_rom_deg: 5.5
+    thoracic_lower_lateral_bending_rom_deg: 4.25
+    thoracic_flexion_extension_rom_deg: 3.5
+    thoracic_axial_rotation_rom_deg: 4.75
+    test_moment_Nm: 7.5
+    rib_cage_rom_reduction_fraction: 0.3333333333333333
+    lumbar_k_rot_Nm_per_rad: [80.0, 215.0, 86.0]
+    intervertebral_k_trans_N_per_m: [100000.0, 1000000.0, 100000.0]
+    costovertebral_k_rot_Nm_per_rad: [15.0, 15.0, 15.0]
+    costovertebral_k_trans_N_per_m: [200000.0, 200000.0, 200000.0]
+    costosternal_true_k_rot_Nm_per_rad: [5.0, 5.0, 5.0]
+    costosternal_true_k_trans_N_per_m: [50000.0, 50000.0, 50000.0]
+    costosternal_false_k_rot_Nm_per_rad: [2.0, 2.0, 2.0]
+    costosternal_false_k_trans_N_per_m: [10000.0, 10000.0, 10000.0]
 
 mesh:
   max_volume_m3: 3.0e-6        # TetGen -a: largest tetrahedron volume
@@ -25,12 +75,27 @@ design:
   brace_bottom: L4             # vertebra level of the brace's lower rim (the waist)
   brace_top: T5                # vertebra level of the upper rim (just under the armpits)
 
-# Overrides of brace_cli.brace.BRACE_DEFAULTS (reference surface, straps, regularisation).
+# Reference brace surface, straps, regularisation, bounds (brace_cli/brace.py; sources: docs/brace.md).
 brace:
-  k_strap_N_per_m: 500.0       # strap stiffness (zero rest length); see docs/brace.md
+  offset_m: 0.004
+  gap_m: 0.06
+  n_heights: 28
+  n_around: 28
+  bottom_margin_m: 0.02
+  top_margin_m: 0.02
+  height_margin_m: 0.01
+  quadrature: centroid
+  n_straps: 2
+  k_strap_N_per_m: 500.0
+  k_reg_translation_N_per_m: 5000.0
+  k_reg_rotation_Nm_per_rad: 50.0
+  k_reg_hinge_Nm_per_rad: 0.1
+  scale_bounds: [0.85, 1.1]
+  eccentricity_bounds_m: [-0.03, 0.03]
 
 contact:
   k_contact_N_per_m3: 1.0e+7   # penalty: pressure per metre of penetration
+  smoothing_m: 5.0e-4          # C2 blend of the penalty over the first 0.5 mm (energies/contact.py)
   layer_depth_m: 0.04          # tets with a node within this depth of the skin may be touched
 
 solver:

@@ -336,3 +336,20 @@ def test_flat_rigid_indentation(box):
     fq = -out["grad"][:, 0, :].sum(axis=0)
     np.testing.assert_allclose(fq, [0, 0, out["total_force"]], atol=1e-9 * out["total_force"])
     np.testing.assert_allclose(out["grad"].sum(axis=1), 0.0, atol=1e-15)
+
+
+def test_smoothed_penalty_is_c2_and_consistent():
+    """ψ, ψ', ψ'' of the C² penalty: derivatives by central differences, continuity at 0 and −δ."""
+    from brace_cli.energies.contact import penalty
+    d = 5e-4
+    phi = np.concatenate([np.linspace(-3e-3, -1e-6, 400), [-d, -d * (1 + 1e-9), -d * (1 - 1e-9)]])
+    h = 1e-8
+    p0, g0, k0 = penalty(phi, d)
+    pp, gp, _ = penalty(phi + h, d)
+    pm, gm, _ = penalty(phi - h, d)
+    assert np.allclose((pp - pm) / (2 * h), g0, atol=1e-9)
+    assert np.allclose((gp - gm) / (2 * h), k0, atol=1e-6)
+    z = penalty(np.array([-1e-12]), d)
+    assert abs(z[0][0]) < 1e-30 and abs(z[1][0]) < 1e-20 and abs(z[2][0]) < 1e-8
+    quad = penalty(phi, 0.0)
+    assert np.allclose(quad[0], 0.5 * phi ** 2)

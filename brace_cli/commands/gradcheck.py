@@ -40,9 +40,16 @@ def command(input_file, design, eps, tolerance, pipeline, overrides):
 
 
 def gradient_check(ev, p, eps):
-    """(adjoint, central FD, relative error ‖a − f‖ / ‖f‖) at design p."""
+    """(adjoint, central FD, relative error ‖a − f‖ / ‖f‖) at design p.
+
+    The perturbed solves keep the contact assignment of the base equilibrium (see
+    model.ContactTerm): the adjoint is the derivative of exactly that energy, while a point
+    hopping to a neighbouring tetrahedron inside one difference would add a jump of
+    O(h² ∇φ-jump) divided by eps.
+    """
     state, _ = ev.equilibrium(p)
     ends = ev.metrics(state)["_ends"]
+    ev.freeze_contacts = True
     _, adj = ev.gradient(state, ends)
     fd = np.zeros_like(p)
     for k in range(len(p)):
@@ -54,5 +61,6 @@ def gradient_check(ev, p, eps):
         Lm, _ = ev.objective(sm, ends)
         fd[k] = (Lp - Lm) / (2 * eps)
     ev.model.set_design(p)
+    ev.freeze_contacts = False
     err = float(np.linalg.norm(adj - fd) / max(np.linalg.norm(fd), 1e-300))
     return adj, fd, err

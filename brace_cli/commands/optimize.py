@@ -52,6 +52,8 @@ def command(input_file, output, method, pipeline, overrides):
             o["history"] = res["history"]
             write_strings(o, "columns", HISTORY_COLUMNS)
             o["design"] = p
+            tg = out.create_group("timing")
+            tg.attrs["optimize_s"], tg.attrs["equilibrium_s"] = res["wall_s"], ev.t_solve
             for k, v in (("gradient", method), ("steps", res["steps"]), ("evaluations", res["evaluations"]),
                          ("solves", res["solves"]), ("wall_s", res["wall_s"]), ("converged", res["converged"]),
                          ("message", res["message"]), ("newton_iterations_total", ev.newton_iterations)):

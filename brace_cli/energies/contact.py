@@ -346,7 +346,27 @@ class TetLocator:
 # Contact energy, gradient and Hessian
 # ---------------------------------------------------------------------------------------
 
-def contact_terms(q, weights, x_nodes, tets, phi, tet_index, k_c, hessian=False):
+def penalty(phi, delta):
+    """Penalty ψ(φ) per unit k_c w, for φ < 0, with its first two derivatives.
+
+    delta = 0: ψ = ½ φ² (Eq. 2, C¹: ψ'' jumps at φ = 0). delta > 0: ψ'' ramps linearly from
+    0 at φ = 0 to 1 at φ = −δ, so ψ is C² and the equilibrium x(p) is C¹ even when a
+    quadrature point sits exactly at the contact boundary:
+        −δ ≤ φ < 0:  ψ = −φ³/(6δ),          ψ' = −φ²/(2δ),   ψ'' = −φ/δ
+        φ < −δ:      ψ = ½(φ + δ/2)² + δ²/24, ψ' = φ + δ/2,   ψ'' = 1
+    (the quadratic penalty shifted by δ/2; pressure = −k_c ψ').
+    """
+    phi = np.asarray(phi, float)
+    if delta <= 0:
+        return 0.5 * phi * phi, phi, np.ones_like(phi)
+    ramp = phi >= -delta
+    psi = np.where(ramp, -phi ** 3 / (6 * delta), 0.5 * (phi + delta / 2) ** 2 + delta ** 2 / 24)
+    dpsi = np.where(ramp, -phi ** 2 / (2 * delta), phi + delta / 2)
+    d2psi = np.where(ramp, -phi / delta, 1.0)
+    return psi, dpsi, d2psi
+
+
+def contact_terms(q, weights, x_nodes, tets, phi, tet_index, k_c, hessian=False, smoothing=0.0):
     r"""Contact energy ``Σ_k ½ k_c w_k neg(φ(q_k; x))²`` and its exact derivatives.
 
     φ is evaluated in the tet ``tet_index[k]`` given by the caller (from ``TetLocator``),
@@ -386,12 +406,13 @@ def contact_terms(q, weights, x_nodes, tets, phi, tet_index, k_c, hessian=False)
     ph = phi_q[active]
     kw = float(k_c) * w[active]
 
+    psi, dpsi, d2psi = penalty(ph, smoothing)
     pressure = np.zeros(nq)
-    pressure[active] = -float(k_c) * ph
+    pressure[active] = -float(k_c) * dpsi
     out = {
         "active": active,
         "tets": T_a,
-        "energy": float(0.5 * np.sum(kw * ph * ph)),
+        "energy": float(np.sum(kw * psi)),
         "phi": phi_q,
         "pressure": pressure,
         "total_force": float(np.sum(w[active] * pressure[active])),
@@ -400,13 +421,14 @@ def contact_terms(q, weights, x_nodes, tets, phi, tet_index, k_c, hessian=False)
     g = np.einsum("na,nai->ni", phi_n[T_a], G)                    # ∂φ/∂q = T⁻ᵀΔφ
     s = np.concatenate([np.ones((len(active), 1)), -b], axis=1)     # (na,5)
     J = s[:, :, None] * g[:, None, :]                               # ∂φ/∂z  (na,5,3)
-    out["grad"] = (kw * ph)[:, None, None] * J
+    out["grad"] = (kw * dpsi)[:, None, None] * J
     if hessian:
         m = np.concatenate([np.zeros((len(active), 1, 3)), -G], axis=1)   # (na,5,3)
         # ∂²φ/∂z_s,i ∂z_t,j = s_t g_i m_s,j + s_s m_t,i g_j
         A = np.einsum("nt,ni,nsj->nsitj", s, g, m)
         Hphi = A + A.transpose(0, 3, 4, 1, 2)
         JJ = np.einsum("nsi,ntj->nsitj", J, J)
-        H = kw[:, None, None, None, None] * (JJ + ph[:, None, None, None, None] * Hphi)
+        H = kw[:, None, None, None, None] * (d2psi[:, None, None, None, None] * JJ
+                                             + dpsi[:, None, None, None, None] * Hphi)
         out["H"] = H.reshape(len(active), 15, 15)
     return out

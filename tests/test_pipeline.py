@@ -1,0 +1,137 @@
+"""End to end on a coarse S1: mesh -> init-brace -> simulate -> optimize, via the CLI.
+
+Checks the braced mechanics (convergence, plausible force, corrective sign, free-body brace),
+the adjoint gradient against central differences, and that docs/hdf5.md matches the files.
+"""
+import re
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from brace_cli.cli import main
+
+ROOT = Path(__file__).parent.parent
+COARSE = ["--set", "mesh.max_volume_m3=3e-5"]
+
+
+def brace(*args):
+    r = CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False)
+    assert r.exit_code == 0, r.output
+    return r
+
+
+@pytest.fixture(scope="module")
+def work(tmp_path_factory):
+    d = tmp_path_factory.mktemp("S1")
+    brace("-q", "mesh", ROOT / "subjects/S1.yaml", "-o", d / "mesh.h5", *COARSE)
+    brace("-q", "init-brace", d / "mesh.h5", "-o", d / "brace.h5")
+    brace("-q", "simulate", d / "brace.h5", "-o", d / "sim.h5", "--gradient")
+    return d
+
+
+def metrics(path):
+    with h5py.File(path) as f:
+        return dict(f["metrics"].attrs)
+
+
+def test_braced_equilibrium_converges_with_plausible_force(work):
+    m = metrics(work / "sim.h5")
+    assert m["residual_N"] <= 1e-3
+    assert 20.0 <= m["total_force_N"] <= 400.0, m["total_force_N"]
+    assert abs(m["cobb_rest_deg"] - 28.9) < 0.5
+
+
+def test_corrective_design_lowers_cobb_mirrored_raises(work):
+    """S1 is convex right (-x): pushing the apex toward +x corrects, the mirror worsens."""
+    brace("-q", "simulate", work / "brace.h5", "-o", work / "good.h5", "--design=1,1,1,-0.02,0.02,-0.02")
+    brace("-q", "simulate", work / "brace.h5", "-o", work / "bad.h5", "--design=1,1,1,0.02,-0.02,0.02")
+    rest = metrics(work / "sim.h5")["cobb_rest_deg"]
+    good, bad = metrics(work / "good.h5")["cobb_deg"], metrics(work / "bad.h5")["cobb_deg"]
+    assert good < rest < bad, (good, rest, bad)
+
+
+def test_brace_is_a_free_body(work):
+    """At equilibrium the contact forces on the brace balance the regularisation exactly
+    (the strap is internal to the brace): Σ f_contact = k_t t, and both are small."""
+    from brace_cli.commands.common import resolve_config
+    from brace_cli.simulation import model_from_file
+    from brace_cli.system import State
+    with h5py.File(work / "sim.h5") as f:
+        cfg = resolve_config(None, (), f.attrs["config_yaml"])
+        model = model_from_file(f, cfg)
+        st = State(f["state/brace/dofs"][()], f["state/bones/translation"][()],
+                   f["state/bones/rotation"][()], f["state/tissue/nodes"][()])
+        model.contact.assign[:] = f["state/brace/contact_tet"][()]
+    ev = model.system.evaluate(st, gradient=True, keep=True)
+    c = ev["evals"]["contact"]
+    brace_slots = np.isin(c.grad_index, model.brace_quad_q)
+    f_on_brace = -c.grad[brace_slots].sum(axis=0)          # contact force on the brace
+    k_t = model.system.terms[-1].k[:3]
+    assert np.allclose(f_on_brace, k_t * st.q[:3], atol=2e-3), (f_on_brace, k_t * st.q[:3])
+    total = metrics(work / "sim.h5")["total_force_N"]
+    assert np.linalg.norm(f_on_brace) < 0.2 * total
+
+
+def test_brace_touching_nothing_gives_unbraced_state(work):
+    brace("-q", "simulate", work / "brace.h5", "-o", work / "loose.h5", "--set", "brace.k_strap_N_per_m=0")
+    m = metrics(work / "loose.h5")
+    assert m["total_force_N"] == 0.0
+    assert abs(m["cobb_deg"] - m["cobb_rest_deg"]) < 1e-9
+    with h5py.File(work / "loose.h5") as f:
+        assert np.allclose(f["state/tissue/nodes"][()], f["tissue/nodes"][()], atol=1e-12)
+
+
+def test_adjoint_matches_central_differences(work):
+    r = CliRunner().invoke(main, ["gradcheck", str(work / "brace.h5"), "--tolerance", "1e-4"],
+                           catch_exceptions=False)
+    assert r.exit_code == 0, r.output
+    err = float(re.search(r"relative error ([0-9.e+-]+)", r.output).group(1))
+    assert err <= 1e-4
+
+
+def test_optimize_writes_history_and_lowers_objective(work):
+    brace("-q", "optimize", work / "sim.h5", "-o", work / "opt.h5", "--set", "optimizer.max_iterations=3")
+    with h5py.File(work / "opt.h5") as f:
+        h = f["optimization/history"][()]
+        assert f["optimization"].attrs["gradient"] == "adjoint"
+        assert [c.decode() if isinstance(c, bytes) else c for c in f["optimization/columns"][()]][0] == "objective"
+    assert h.shape[1] == 6 and len(h) >= 2
+    assert h[-1, 0] < h[0, 0]
+
+
+def documented_paths():
+    rows = re.findall(r"^- `([^`]+)` \(([a-z ]+)\)", (ROOT / "docs/hdf5.md").read_text(), re.M)
+    assert len(rows) > 50
+    return rows
+
+
+def test_hdf5_doc_matches_files(work):
+    files = {"mesh": work / "mesh.h5", "brace": work / "brace.h5", "sim": work / "sim.h5"}
+    if (work / "opt.h5").exists():
+        files["opt"] = work / "opt.h5"
+    missing = []
+    for path, stages in documented_paths():
+        for stage in stages.split():
+            if stage not in files:
+                continue
+            with h5py.File(files[stage]) as f:
+                if "/@" in path:
+                    group, attr = path.split("/@")
+                    ok = attr in f[group or "/"].attrs
+                else:
+                    ok = path in f
+                if not ok:
+                    missing.append(f"{path} in {stage}")
+    assert not missing, missing
+
+
+def test_mesh_is_deterministic(work, tmp_path):
+    brace("-q", "mesh", ROOT / "subjects/S1.yaml", "-o", tmp_path / "again.h5", *COARSE)
+    with h5py.File(work / "mesh.h5") as a, h5py.File(tmp_path / "again.h5") as b:
+        names = []
+        a.visititems(lambda n, o: names.append(n) if isinstance(o, h5py.Dataset) else None)
+        for n in names:
+            assert np.array_equal(a[n][()], b[n][()]), n
