@@ -115,16 +115,16 @@ ANATOMY_DEFAULTS: dict = {
         "thoracic_flexion_extension_rom_deg": 3.5,       # full ROM 6-8 deg
         "thoracic_axial_rotation_rom_deg": 4.75,         # full ROM 7-12 deg
         "test_moment_Nm": 7.5,
-        "rib_cage_rom_reduction_fraction": 1.0 / 3.0,    # Liebsch et al. 2017
+        "rib_cage_rom_reduction_fraction": 0.0,  # model ribs add no segment stiffness without the sternum (docs/validation_flexibility.md)    # Liebsch et al. 2017
         # lumbar segments (one side of ROM at 7.5 N m), Heuer et al. 2007 order
         "lumbar_k_rot_Nm_per_rad": [80.0, 215.0, 86.0],  # FE, AR, LB
         "intervertebral_k_trans_N_per_m": [1.0e5, 1.0e6, 1.0e5],  # lat, axial, ant
         "costovertebral_k_rot_Nm_per_rad": [15.0, 15.0, 15.0],
         "costovertebral_k_trans_N_per_m": [2.0e5, 2.0e5, 2.0e5],
-        "costosternal_true_k_rot_Nm_per_rad": [5.0, 5.0, 5.0],    # ribs 1-7
-        "costosternal_true_k_trans_N_per_m": [5.0e4, 5.0e4, 5.0e4],
-        "costosternal_false_k_rot_Nm_per_rad": [2.0, 2.0, 2.0],   # ribs 8-10
-        "costosternal_false_k_trans_N_per_m": [1.0e4, 1.0e4, 1.0e4],
+        "costosternal_true_k_rot_Nm_per_rad": [2.0, 2.0, 2.0],    # ribs 1-7
+        "costosternal_true_k_trans_N_per_m": [2.0e3, 2.0e3, 2.0e3],  # rigid model ribs: joints carry rib/cartilage bending compliance
+        "costosternal_false_k_rot_Nm_per_rad": [0.8, 0.8, 0.8],   # ribs 8-10
+        "costosternal_false_k_trans_N_per_m": [4.0e2, 4.0e2, 4.0e2],
     },
 }
 

@@ -9,7 +9,13 @@ from .trunk import read_trunk
 
 
 def model_from_file(f, cfg, design=None):
+    """Model of a stage file; the material comes from the run's configuration (so `--set
+    tissue.young_Pa=...` works on any stage) and is written back to /tissue/material."""
+    from .energies.tissue import lame_from_young
     trunk = read_trunk(f)
+    mu, lam = lame_from_young(cfg["tissue"]["young_Pa"], cfg["tissue"]["poisson"])
+    trunk.material = {"model": cfg["tissue"]["model"], "mu_Pa": mu, "lambda_Pa": lam,
+                      "young_Pa": cfg["tissue"]["young_Pa"], "poisson": cfg["tissue"]["poisson"]}
     brace = read_brace(f) if ("brace" in f and "brace" in cfg["scene"]["components"]) else None
     if brace is not None and design is not None:
         check_design(design, brace, f.filename)
@@ -40,6 +46,8 @@ def check_design(p, brace, source):
 
 
 def write_state(f, model, state, metrics, pressure=None, design=None, gradient=None):
+    for k, v in model.trunk.material.items():
+        f["tissue/material"].attrs[k] = v
     s = f.create_group("state")
     if model.with_brace:
         from .brace import brace_points

@@ -50,15 +50,15 @@ anatomy:
     thoracic_flexion_extension_rom_deg: 3.5
     thoracic_axial_rotation_rom_deg: 4.75
     test_moment_Nm: 7.5
-    rib_cage_rom_reduction_fraction: 0.3333333333333333
+    rib_cage_rom_reduction_fraction: 0.0
     lumbar_k_rot_Nm_per_rad: [80.0, 215.0, 86.0]
     intervertebral_k_trans_N_per_m: [100000.0, 1000000.0, 100000.0]
     costovertebral_k_rot_Nm_per_rad: [15.0, 15.0, 15.0]
     costovertebral_k_trans_N_per_m: [200000.0, 200000.0, 200000.0]
-    costosternal_true_k_rot_Nm_per_rad: [5.0, 5.0, 5.0]
-    costosternal_true_k_trans_N_per_m: [50000.0, 50000.0, 50000.0]
-    costosternal_false_k_rot_Nm_per_rad: [2.0, 2.0, 2.0]
-    costosternal_false_k_trans_N_per_m: [10000.0, 10000.0, 10000.0]
+    costosternal_true_k_rot_Nm_per_rad: [2.0, 2.0, 2.0]
+    costosternal_true_k_trans_N_per_m: [2000.0, 2000.0, 2000.0]
+    costosternal_false_k_rot_Nm_per_rad: [0.8, 0.8, 0.8]
+    costosternal_false_k_trans_N_per_m: [400.0, 400.0, 400.0]
 
 mesh:
   max_volume_m3: 3.0e-6        # TetGen -a: largest tetrahedron volume
@@ -67,7 +67,7 @@ mesh:
 
 tissue:
   model: neohookean-logJ       # psi = mu/2 (I1-3) - mu ln J + lambda/2 (ln J)^2
-  young_Pa: 20000.0            # soft tissue, Young's modulus
+  young_Pa: 10000.0            # homogenised trunk tissue (muscle 25-37 kPa, lungs ~1 kPa); docs/parameters.md
   poisson: 0.45                # Poisson's ratio
 
 design:
