@@ -244,6 +244,43 @@ def _bary(G, x0, q):
     return np.concatenate([1.0 - beta.sum(axis=1, keepdims=True), beta], axis=1)
 
 
+def _grid_pairs(X, q):
+    """Candidate (point, tet) pairs from a uniform grid of the tets' bounding boxes.
+
+    Exact broad phase: a tet is paired with every point whose grid cell its axis-aligned
+    box overlaps, so no containing tet is missed; the cell size is the median box extent,
+    so a point meets a few tens of tets. Fully vectorised (no Python loop per point).
+    """
+    lo, hi = X.min(axis=1), X.max(axis=1)
+    ext = hi - lo
+    h = max(float(np.median(ext.max(axis=1))), 1e-12)
+    origin = lo.min(axis=0) - 1e-9 * h
+    ilo = np.floor((lo - origin) / h).astype(np.int64)
+    ihi = np.floor((hi - origin) / h).astype(np.int64)
+    dims = ihi.max(axis=0) + 1
+    n = ihi - ilo + 1                                              # cells per axis per tet
+    cnt = n.prod(axis=1)
+    tet = np.repeat(np.arange(len(X)), cnt)
+    k = np.arange(cnt.sum()) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+    nx, ny = n[tet, 0], n[tet, 1]
+    cx = ilo[tet, 0] + k % nx
+    cy = ilo[tet, 1] + (k // nx) % ny
+    cz = ilo[tet, 2] + k // (nx * ny)
+    key = (cx * dims[1] + cy) * dims[2] + cz
+    order = np.argsort(key, kind="stable")
+    key, tet = key[order], tet[order]
+    pc = np.floor((q - origin) / h).astype(np.int64)
+    inside = np.all((pc >= 0) & (pc < dims), axis=1)
+    pts = np.flatnonzero(inside)
+    pkey = (pc[pts, 0] * dims[1] + pc[pts, 1]) * dims[2] + pc[pts, 2]
+    start = np.searchsorted(key, pkey, side="left")
+    stop = np.searchsorted(key, pkey, side="right")
+    m = stop - start
+    pr = np.repeat(pts, m)
+    tj = tet[np.repeat(start, m) + np.arange(m.sum()) - np.repeat(np.cumsum(m) - m, m)]
+    return pr, tj
+
+
 class TetLocator:
     """Point location in the deformed candidate tets (broad + narrow phase).
 
@@ -295,28 +332,8 @@ class TetLocator:
         # b_j = ∇b_j·q + off_j (j = 1..3): an affine map per tet, precomputed once per call.
         A = G[:, 1:]                                           # (mc,3,3)
         off = -np.einsum("mji,mi->mj", A, X[:, 0])
-        # Unbalanced build: ~2x faster to build, queries as fast here (rebuilt every call).
-        tree = cKDTree(cent, balanced_tree=False)
-
-        # Stage 1: the k0 nearest centroids (within R) of every point.
-        k = min(self.k0, mc)
-        dist, idx = tree.query(q, k=k, distance_upper_bound=R)
-        dist, idx = dist.reshape(nq, k), idx.reshape(nq, k)
-        ok = idx < mc
-        ok[ok] = dist[ok] <= rad[idx[ok]]
-        pr, col = np.nonzero(ok)
-        found = self._test_pairs(q, pr, idx[pr, col], A, off, tet_index, bary)
-        # Stage 2 (exact): points not found whose k-th neighbour is still within R may lie in
-        # a farther candidate: test every centroid within R (ball query, flattened).
-        rest = np.flatnonzero(~found & np.isfinite(dist[:, -1]) & (k < mc))
-        if rest.size:
-            lists = tree.query_ball_point(q[rest], R)
-            counts = np.fromiter(map(len, lists), dtype=np.int64, count=len(lists))
-            tj = np.fromiter(itertools.chain.from_iterable(lists), dtype=np.int64,
-                             count=int(counts.sum()))
-            pr = np.repeat(rest, counts)
-            keep = np.linalg.norm(q[pr] - cent[tj], axis=1) <= rad[tj]
-            self._test_pairs(q, pr[keep], tj[keep], A, off, tet_index, bary)
+        pr, tj = _grid_pairs(X, q)
+        self._test_pairs(q, pr, tj, A, off, tet_index, bary)
         return tet_index, bary
 
     def _test_pairs(self, q, pr, tj, A, off, tet_index, bary):
