@@ -281,7 +281,11 @@ def test_joints(s):
     # row 1 along the spine (up-ish) and row 2 anterior-ish
     assert np.all(Fr[:, 1, 1] > 0.7) and np.all(Fr[:, 2, 2] > 0.7)
     assert np.all(winding(A.joint_anchor, A.skin_vertices, A.skin_faces) > 0.5)
-    assert np.all(A.joint_k_translation >= 1e3) and np.all(A.joint_k_rotation > 0)
+    spinal = np.isin(A.joint_kind, ["intervertebral", "lumbosacral", "costovertebral"])
+    # spinal joints are stiff in translation; costal cartilage is deliberately soft
+    # (docs/validation_flexibility.md), but never zero
+    assert np.all(A.joint_k_translation[spinal] >= 1e4)
+    assert np.all(A.joint_k_translation > 0) and np.all(A.joint_k_rotation > 0)
     iv = [i for i, k in enumerate(A.joint_kind) if k == "intervertebral"]
     assert [(A.joint_bone_a[i], A.joint_bone_b[i]) for i in iv] == [(i, i + 1) for i in range(16)]
     ls = A.joint_kind.index("lumbosacral")
