@@ -249,10 +249,13 @@ def spine_geometry(a, deformed):
     return {"c": c, "ds": ds, "di": di, "sup_mid": sup_mid, "inf_mid": inf_mid, "w": w, "corners": corners}
 
 
-def _skin_outline(V, nbins=40):
+def _skin_outline(V, nbins=40, y_rest=None):
+    """Frontal outline (y, x_min, x_max) per height band. Bands are taken on the rest heights
+    of the vertices (y_rest) so a deformed skin keeps whole rings in one band."""
     y = V[:, 1]
-    edges = np.linspace(y.min(), y.max(), nbins + 1)
-    k = np.clip(np.digitize(y, edges) - 1, 0, nbins - 1)
+    yb = y if y_rest is None else y_rest
+    edges = np.linspace(yb.min(), yb.max(), nbins + 1)
+    k = np.clip(np.digitize(yb, edges) - 1, 0, nbins - 1)
     ys, lo, hi = [], [], []
     for i in range(nbins):
         s = k == i
@@ -267,7 +270,7 @@ def _draw_spine(ax, a, names, deformed, cobb_deg, ends, ref=None):
     bg = "#0d1117"
     ax.set_facecolor(bg)
     skin = _deformed_skin(a) if deformed else a["skin/vertices"]
-    ys, lo, hi = _skin_outline(skin)
+    ys, lo, hi = _skin_outline(skin, y_rest=a["skin/vertices"][:, 1])
     ax.fill_betweenx(ys, lo, hi, color="#1f2733", lw=0)
     P, b = _bone_points(a, deformed)
     if len(P):

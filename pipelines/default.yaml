@@ -109,7 +109,7 @@ objective:
   lambda_per_Pa2_m2: null      # null: derive from the rule below
   reference_cobb_fraction: 0.75
   reference_force_N: 250.0
-  reference_area_m2: 0.04
+  reference_area_m2: 0.02
 
 optimizer:
   max_iterations: 40           # L-BFGS-B iterations
