@@ -168,20 +168,28 @@ class Evaluator:
         if c_ev is not None and c_ev.grad_index is not None:
             np.add.at(gcy, c_ev.grad_index, c_ev.grad)
         dLdp = wc * np.einsum("ni,nip->p", gcy[b], brace["dX_dp"])
-        # vᵀ ∂²W/∂x∂p
-        dy = np.zeros_like(gy)
-        keep = m.Q.dofs >= 0
-        Jv = np.where(keep[:, None, :], J * v[np.where(keep, m.Q.dofs, 0)][:, None, :], 0.0)
-        dy = Jv.sum(axis=2)
-        dg = np.zeros_like(gy)
-        for name in ("contact", "strap"):
-            e = ev["evals"].get(name)
-            if e is None or e.info.get("H_e") is None or len(e.info["Qe"]) == 0:
-                continue
-            Qe, He = e.info["Qe"], e.info["H_e"]
-            dge = np.einsum("eij,ej->ei", He, dy[Qe].reshape(len(Qe), -1)).reshape(len(Qe), -1, 3)
-            np.add.at(dg, Qe, dge)
-        vq = v[:7]
-        mixed = np.einsum("ni,nip->p", dg[b], brace["dX_dp"]) + \
-            np.einsum("ni,nimp,m->p", gy[b], brace["d2X_dqdp"], vq)
+        mixed = design_mixed(m, ev, v)
         return L, dLdp - mixed
+
+
+def design_mixed(model, ev, v):
+    """vᵀ ∂²W/∂x∂p = −vᵀ ∂f/∂p from a `keep=True, hessian=True` evaluation `ev`.
+
+    Σ_b δg_b·∂X_b/∂p + g_b·(∂²X_b/∂q∂p v_q), δg = H_e J_e v over the elements that touch
+    the brace (contact, strap): W depends on p only through the brace points X_b.
+    """
+    Q = model.Q
+    J, gy, brace = ev["J"], ev["gy"], ev["brace"]
+    keep = Q.dofs >= 0
+    dy = np.where(keep[:, None, :], J * v[np.where(keep, Q.dofs, 0)][:, None, :], 0.0).sum(axis=2)
+    dg = np.zeros_like(gy)
+    for name in ("contact", "strap"):
+        e = ev["evals"].get(name)
+        if e is None or e.info.get("H_e") is None or len(e.info["Qe"]) == 0:
+            continue
+        Qe, He = e.info["Qe"], e.info["H_e"]
+        dge = np.einsum("eij,ej->ei", He, dy[Qe].reshape(len(Qe), -1)).reshape(len(Qe), -1, 3)
+        np.add.at(dg, Qe, dge)
+    b = Q.idx_brace
+    return np.einsum("ni,nip->p", dg[b], brace["dX_dp"]) + \
+        np.einsum("ni,nimp,m->p", gy[b], brace["d2X_dqdp"], v[:7])

@@ -135,3 +135,37 @@ def test_mesh_is_deterministic(work, tmp_path):
         a.visititems(lambda n, o: names.append(n) if isinstance(o, h5py.Dataset) else None)
         for n in names:
             assert np.array_equal(a[n][()], b[n][()]), n
+
+
+def test_design_derivative_of_forces_taylor(work):
+    """∂f/∂p at a fixed braced state: vᵀ ∂²W/∂x∂p vs central differences of g(p)·v,
+    with O(h²) remainders (the contact assignment is the stored one, the penalty C²)."""
+    from brace_cli.commands.common import resolve_config
+    from brace_cli.objective import design_mixed
+    from brace_cli.simulation import model_from_file
+    from brace_cli.system import State
+    with h5py.File(work / "sim.h5") as f:
+        cfg = resolve_config(None, (), f.attrs["config_yaml"])
+        model = model_from_file(f, cfg)
+        st = State(f["state/brace/dofs"][()], f["state/bones/translation"][()],
+                   f["state/bones/rotation"][()], f["state/tissue/nodes"][()])
+        model.contact.assign[:] = f["state/brace/contact_tet"][()]
+    sysm = model.system
+    rng = np.random.default_rng(3)
+    v = rng.normal(size=model.layout.n)
+    p0 = model.brace_map.p.copy()
+    ev = sysm.evaluate(st, gradient=True, hessian=True, project=False, keep=True)
+    code = design_mixed(model, ev, v)
+    d = rng.normal(size=len(p0)) * np.r_[[0.01] * 3, [0.005] * 3]
+    exact = code @ d
+
+    def gv(h):
+        model.set_design(p0 + h * d)
+        return sysm.evaluate(st, gradient=True)["grad"] @ v
+
+    g0 = gv(0.0)
+    hs = 0.5 ** np.arange(2, 7)
+    rem = np.array([abs(gv(h) - g0 - h * exact) for h in hs])
+    model.set_design(p0)
+    rates = np.log2(rem[:-1] / rem[1:])
+    assert np.median(rates) > 1.8, (rem, rates)
