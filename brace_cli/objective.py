@@ -45,7 +45,8 @@ class Evaluator:
         psi0, _, _ = cobb_angle(R, t.endplate_sup, t.endplate_inf)
         self.psi0 = psi0
         if math.degrees(psi0) < 1.0:
-            raise InputError(t.subject.get("id", "subject"), "curve.cobb_deg",
+            source = getattr(model, "source", None) or t.subject.get("id", "subject")
+            raise InputError(source, "subject curve.cobb_deg",
                              f"rest Cobb angle {math.degrees(psi0):.2f} deg is below 1 deg: nothing to correct")
         self.state = model.rest_state()
         self.solves = 0

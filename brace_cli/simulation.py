@@ -19,7 +19,9 @@ def model_from_file(f, cfg, design=None):
     brace = read_brace(f) if ("brace" in f and "brace" in cfg["scene"]["components"]) else None
     if brace is not None and design is not None:
         check_design(design, brace, f.filename)
-    return Model(trunk, cfg, brace=brace, design=design)
+    model = Model(trunk, cfg, brace=brace, design=design)
+    model.source = f.filename  # for messages that must name the file
+    return model
 
 
 def parse_design(text, source="--design"):

@@ -169,3 +169,17 @@ def test_design_derivative_of_forces_taylor(work):
     model.set_design(p0)
     rates = np.log2(rem[:-1] / rem[1:])
     assert np.median(rates) > 1.8, (rem, rates)
+
+
+def test_straight_spine_is_refused(tmp_path):
+    """A rest Cobb angle under 1 deg has nothing to correct: optimize refuses, names the file."""
+    text = (ROOT / "subjects/S2.yaml").read_text().replace("cobb_deg: 5.5", "cobb_deg: 0.5")
+    subject = tmp_path / "S0.yaml"
+    subject.write_text(text)
+    brace("-q", "mesh", subject, "-o", tmp_path / "mesh.h5", *COARSE)
+    brace("-q", "init-brace", tmp_path / "mesh.h5", "-o", tmp_path / "brace.h5")
+    out = tmp_path / "opt.h5"
+    r = CliRunner().invoke(main, ["optimize", str(tmp_path / "brace.h5"), "-o", str(out)])
+    assert r.exit_code == 2
+    assert "brace.h5" in r.output and "below 1 deg" in r.output
+    assert not out.exists()
