@@ -11,7 +11,7 @@ SETFLAGS ?=
 
 STAMP := $(VENV)/.installed
 
-.PHONY: setup cohort test bench clean system-deps
+.PHONY: setup cohort test bench sweep clean system-deps
 .DELETE_ON_ERROR:
 
 setup: $(STAMP)
@@ -66,6 +66,11 @@ $(RESULTS)/cobb.csv: $(REPORT_INPUTS)
 	@for s in $(SUBJECTS); do $(BRACE) export $(WORK)/$$s/opt.h5 --vtu $(RESULTS)/$${s}_trunk.vtu --stl $(RESULTS)/$${s}_brace.stl || exit 1; done
 
 .PRECIOUS: $(WORK)/%/mesh.h5 $(WORK)/%/brace.h5 $(WORK)/%/sim.h5 $(WORK)/%/opt.h5 $(WORK)/%/opt_fd.h5
+
+# speed-accuracy sweep on one subject (docs/accuracy.md): SWEEP_SUBJECT=S1
+SWEEP_SUBJECT ?= S1
+sweep: $(STAMP)
+	$(BRACE) sweep subjects/$(SWEEP_SUBJECT).yaml -o $(RESULTS)/sweep $(SETFLAGS)
 
 bench: $(STAMP)
 	$(VENV)/bin/python benchmarks/run.py --out $(RESULTS)/bench.json

@@ -64,7 +64,7 @@ def _register():
     from .commands import mesh, inspect_cmd  # noqa: local imports keep `brace --help` fast
     for module in (mesh, inspect_cmd):
         main.add_command(module.command)
-    for name in ("init_brace", "simulate", "optimize", "gradcheck", "report", "export"):
+    for name in ("init_brace", "simulate", "optimize", "gradcheck", "report", "export", "sweep"):
         try:
             module = __import__(f"brace_cli.commands.{name}", fromlist=["command"])
         except ModuleNotFoundError as exc:
