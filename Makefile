@@ -11,7 +11,7 @@ SETFLAGS ?=
 
 STAMP := $(VENV)/.installed
 
-.PHONY: setup cohort test bench sweep clean system-deps
+.PHONY: setup cohort test bench bench-peers sweep clean system-deps
 .DELETE_ON_ERROR:
 
 setup: $(STAMP)
@@ -74,6 +74,17 @@ sweep: $(STAMP)
 
 bench: $(STAMP)
 	$(VENV)/bin/python benchmarks/run.py --out $(RESULTS)/bench.json
+
+# Peer FEM tools on one shared problem (docs/peers.md); optional, not part of `make test`.
+# The peers go into the venv on demand: torch first from its local CPU build (an unpinned
+# torch, as torch-fem asks for, would be a CUDA build of several GB), then the others.
+# PEERS_JAX=1 adds jax-fem, whose petsc4py builds from source (about 20 min).
+PEERS_JAX ?= 0
+bench-peers: $(STAMP)
+	$(VENV)/bin/pip install -q torch==2.13.0
+	$(VENV)/bin/pip install -q -r benchmarks/peers/requirements.txt
+	@if [ "$(PEERS_JAX)" = 1 ]; then $(VENV)/bin/pip install -q -r benchmarks/peers/requirements-jax.txt; fi
+	$(VENV)/bin/python benchmarks/peers/run.py --out $(RESULTS)/bench_peers.json --mesh-dir $(WORK)/bench_peers
 
 clean:
 	rm -rf $(WORK) $(RESULTS)

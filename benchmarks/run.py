@@ -1,17 +1,38 @@
-"""Benchmarks (not tests): ratios measured in one run, absolute figures beside them.
+"""Benchmarks (not tests): every figure in results/bench.json is measured in this run.
 
     .venv/bin/python benchmarks/run.py --out results/bench.json [--quick]
 
-* mesh: wall time and peak memory of `brace mesh` on S1 at the default and a fine setting
-  (each in a subprocess, so peak RSS is the stage's own).
-* engine: one Newton iteration of the braced S1 scene at the default mesh, split into
-  assembly / factorisation / solve, and its ratio to one CHOLMOD numeric factorisation
-  (`newton_iter_over_factor`); the contact term's share of assembly.
-* adjoint: adjoint gradient time / a warm-started forward solve after a small design change
-  (`adjoint_over_forward`).
+Issue 7 keys (ratios measured in one run; absolute figures beside them):
+
+* newton_iter_over_factor: one Newton iteration / one CHOLMOD numeric factorisation, braced S1
+  at the default ("paper-scale") mesh. A Newton iteration is the wall time of the whole braced
+  equilibrium from rest (Evaluator.equilibrium: every Newton iteration of every contact
+  re-assignment pass, their line searches and the re-assignments) divided by the number of
+  iterations; the factorisation is the median of 7 numeric refactorisations of the exact
+  Hessian at the equilibrium.
+* adjoint_over_forward: adjoint gradient time / warm-started forward solve time after a small
+  design change (median over 3 changes, each warm-started from the previous equilibrium).
+* fd_over_adjoint_K3/K6/K12: `optimize` time with finite-difference gradients / with adjoint
+  gradients, same subject (S1, default mesh), same settings, design space of K heights, both
+  capped at the same number of L-BFGS iterations (--fd-steps, default 5), both starting cold.
+* optimize_wall_s: `brace optimize sim.h5 --gradient adjoint` on S1 at the default settings
+  (uncapped), wall time of the CLI process.
+* newton_iter_slope: least-squares slope of log(Newton iteration time) against log(tets) over
+  S1 meshes from the coarsest the mesh settings allow (~8k tets: the skin and bone samples set
+  a floor) to ~100k.
+* peak_rss_gb_100k: peak resident memory of the process doing one braced equilibrium (plus the
+  timing factorisations) at ~100k tets.
+
+Each engine measurement runs in its own subprocess (`--child`), so memory and timings of one
+size do not leak into another. The machine may be shared with other jobs, so the ratios are
+taken from the CPU time of the measuring process (`time.process_time`), with single-threaded
+BLAS in the children (OPENBLAS_NUM_THREADS=1, so CPU time equals wall time on an idle
+machine); the wall times are reported beside them, and the spread of repeated measurements
+beside the medians. optimize_wall_s is the CLI's wall time (its CPU time beside it).
 """
 import argparse
 import json
+import os
 import resource
 import subprocess
 import sys
@@ -24,99 +45,303 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+# mesh.max_volume_m3 of the sweep (S1 tets: ~7.7k floor, 10.5k default, ~50k, ~97k)
+SWEEP = [("8k", "1e-4"), ("default", None), ("25k", "1e-6"), ("50k", "4e-7"), ("100k", "2e-7")]
+GOALS = {"newton_iter_over_factor": ("<=", 2.0), "adjoint_over_forward": ("<=", 0.25),
+         "fd_over_adjoint_K3": (">=", 9.2), "optimize_wall_s": ("<=", 60.0),
+         "newton_iter_slope": ("<=", 1.3), "peak_rss_gb_100k": ("<=", 4.0)}
 
-def run_stage(args):
+
+CHILD_ENV = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
+
+
+def cli(*args, cpu=False):
+    """Run a `brace` stage in a subprocess (default environment); its wall time (s), and with
+    `cpu` also its CPU time (user + system, s)."""
     t0 = time.perf_counter()
-    r = subprocess.run([sys.executable, "-c", "from brace_cli.cli import main; main()", "-q", *map(str, args)],
-                       cwd=ROOT, capture_output=True, text=True)
-    wall = time.perf_counter() - t0
-    if r.returncode:
-        raise SystemExit(f"stage failed: {' '.join(map(str, args))}\n{r.stderr}")
-    peak_gb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024 ** 2
-    return wall, peak_gb
+    with tempfile.TemporaryFile("w+") as errf:
+        p = subprocess.Popen([sys.executable, "-c", "from brace_cli.cli import main; main()", "-q", *map(str, args)],
+                             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=errf, text=True)
+        _, status, usage = os.wait4(p.pid, 0)  # the rusage of this child alone
+        p.returncode = os.waitstatus_to_exitcode(status)
+        wall = time.perf_counter() - t0
+        if p.returncode:
+            errf.seek(0)
+            raise SystemExit(f"stage failed: {' '.join(map(str, args))}\n{errf.read()}")
+    return (wall, usage.ru_utime + usage.ru_stime) if cpu else wall
 
 
-def bench_mesh(tmp, out, fine_volume):
+def child(*args):
+    """Run this script's `--child` measurement in a subprocess; its JSON (it reports its own
+    peak RSS)."""
+    p = subprocess.Popen([sys.executable, __file__, "--child", *map(str, args)], cwd=ROOT, env=CHILD_ENV,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    out, err = p.communicate()
+    if p.returncode:
+        raise SystemExit(f"benchmark child failed: {' '.join(map(str, args))}\n{err}")
+    return json.loads(out.strip().splitlines()[-1])
+
+
+# -- children: measurements inside one process ------------------------------------------------
+def _load(path, overrides=()):
     import h5py
-    for label, extra in (("default", []), ("fine", ["--set", f"mesh.max_volume_m3={fine_volume}"])):
-        path = tmp / f"mesh_{label}.h5"
-        wall, peak = run_stage(["mesh", ROOT / "subjects/S1.yaml", "-o", path, *extra])
-        with h5py.File(path) as f:
-            nt = len(f["tissue/tets"])
-        out[f"mesh_{label}_tets"] = nt
-        out[f"mesh_{label}_wall_s"] = round(wall, 3)
-        out[f"mesh_{label}_peak_rss_gb_upto"] = round(peak, 3)  # max over children so far
-        print(f"mesh {label}: {nt} tets, {wall:.2f} s, peak RSS <= {peak:.2f} GB")
-    return tmp / "mesh_default.h5"
-
-
-def bench_engine(tmp, out, mesh):
     from brace_cli.commands.common import resolve_config
-    from brace_cli.newton import Factorizer
-    from brace_cli.objective import Evaluator
     from brace_cli.simulation import model_from_file
-    from brace_cli.stagefile import open_stage
-    run_stage(["init-brace", mesh, "-o", tmp / "brace.h5"])
-    with open_stage(tmp / "brace.h5", ("brace",)) as f:
-        cfg = resolve_config(None, (), f.attrs["config_yaml"])
-        model = model_from_file(f, cfg)
-    ev = Evaluator(model)
-    state, info = ev.equilibrium()
+    with h5py.File(path) as f:
+        cfg = resolve_config(None, tuple(overrides), f.attrs["config_yaml"])
+        return model_from_file(f, cfg)
+
+
+class Clock:
+    """CPU and wall time of a block: `with Clock() as c: ...; c.cpu, c.wall`."""
+
+    def __enter__(self):
+        self.c0, self.w0 = time.process_time(), time.perf_counter()
+        return self
+
+    def __exit__(self, *exc):
+        self.cpu, self.wall = time.process_time() - self.c0, time.perf_counter() - self.w0
+
+
+def child_engine(path, with_adjoint):
+    """Cold braced equilibria; per-iteration time vs factorisation; optionally the adjoint.
+
+    The factorisation time is the median of every numeric factorisation during the timed
+    equilibria (CHOLMOD's symbolic analysis, done once, excluded) and 7 more of the exact
+    Hessian at the equilibrium: measured in the same minutes as the iterations it divides."""
+    from brace_cli import newton
+    from brace_cli.objective import Evaluator
+    fac_cpu, fac_wall = [], []
+    factor = newton.Factorizer.factor
+
+    def timed_factor(self, A):
+        first = self.symbolic is None
+        with Clock() as c:
+            F = factor(self, A)
+        if not first:
+            fac_cpu.append(c.cpu)
+            fac_wall.append(c.wall)
+        return F
+
+    newton.Factorizer.factor = timed_factor
+    with Clock() as build:
+        model = _load(path)
+    tets = len(model.trunk.tets)
+    runs = []
+    for _ in range(3 if tets < 30000 else 1):  # cold from rest each time (the System is reused)
+        ev = Evaluator(model)
+        with Clock() as eq:
+            state, info = ev.equilibrium()
+        runs.append((eq.cpu / info.iterations, eq.wall / info.iterations, info.iterations, eq.cpu, ev.timing))
     sysm = model.system
-    # one Newton iteration at the equilibrium, timed piece by piece (median of 5)
-    t_asm, t_fac, t_sol, t_grad, t_contact = [], [], [], [], []
-    for _ in range(5):
-        t0 = time.perf_counter()
-        e = sysm.evaluate(state, gradient=True, hessian=True, project=False)
-        t1 = time.perf_counter()
-        F = sysm.factorizer.factor(e["hessian"])
-        t2 = time.perf_counter()
-        F(e["grad"])
-        t3 = time.perf_counter()
-        sysm.evaluate(state, gradient=True)  # one line-search trial
-        t4 = time.perf_counter()
-        Y = sysm.Q.update(state)[0]
-        model.contact.evaluate(Y, state, True, True, False)
-        t5 = time.perf_counter()
-        t_asm.append(t1 - t0); t_fac.append(t2 - t1); t_sol.append(t3 - t2); t_grad.append(t4 - t3)
-        t_contact.append(t5 - t4)
-    med = lambda a: float(np.median(a))
-    it = med(t_asm) + med(t_fac) + med(t_sol) + med(t_grad)
-    out.update(newton_iter_s=round(it, 4), assembly_s=round(med(t_asm), 4), factor_s=round(med(t_fac), 4),
-               solve_s=round(med(t_sol), 4), line_search_eval_s=round(med(t_grad), 4),
-               contact_assembly_s=round(med(t_contact), 4), newton_iter_over_factor=round(it / med(t_fac), 2),
-               dofs=int(model.layout.n), hessian_nnz=int(sysm.pattern.nnz), tets=int(len(model.trunk.tets)))
-    print(f"Newton iteration {it:.3f} s = assembly {med(t_asm):.3f} (contact {med(t_contact):.3f}) + factor "
-          f"{med(t_fac):.3f} + solve {med(t_sol):.4f} + one line-search evaluation {med(t_grad):.3f}; "
-          f"ratio to factorisation {it / med(t_fac):.2f} ({model.layout.n} DoFs, nnz {sysm.pattern.nnz})")
-    # adjoint vs warm-started forward after a small design change
-    p = model.brace_map.p.copy()
-    p[len(p) // 2 + 1] += 1e-3
-    t0 = time.perf_counter()
-    state, info = ev.equilibrium(p)
-    t_fwd = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    ev.gradient(state)
-    t_adj = time.perf_counter() - t0
-    out.update(forward_warm_s=round(t_fwd, 3), forward_warm_iterations=int(info.iterations),
-               adjoint_s=round(t_adj, 3), adjoint_over_forward=round(t_adj / t_fwd, 3))
-    print(f"warm forward solve {t_fwd:.2f} s ({info.iterations} iterations), adjoint {t_adj:.2f} s: "
-          f"ratio {t_adj / t_fwd:.3f}")
+    # one full Newton iteration at the equilibrium, piece by piece (as in the converged part of
+    # every solve): exact Hessian from the state's evaluation, factorisation, back-substitution,
+    # an energy-only line-search trial and the accepted point's gradient (medians of 7; the
+    # factorisation: the median of all timed ones, so the ratio is 1 + the rest / factorisation)
+    ev0 = ev.evaluation(state)
+    pieces = {k: [] for k in ("assembly", "factor", "solve", "line_search", "gradient")}
+    for _ in range(7):
+        with Clock() as a:
+            H = sysm.hessian(ev0, project=False)
+        with Clock() as f:
+            F = sysm.factorizer.factor(H)
+        with Clock() as b:
+            dx = -F(ev0["grad"])
+        with Clock() as ls:
+            trial = sysm.apply(state, dx)
+            et = sysm.evaluate(trial, gradient=False)
+        with Clock() as g:
+            sysm.evaluate(trial, gradient=True, prev=et)
+        for k, c in zip(pieces, (a, f, b, ls, g)):
+            pieces[k].append(c.cpu)
+    fac_cpu += pieces["factor"]
+    steady = {k: float(np.median(v)) for k, v in pieces.items()}
+    steady["factor"] = float(np.median(fac_cpu))  # the same sample as the ratio's denominator
+    per_it = [r[0] for r in runs]
+    k = int(np.argsort(per_it)[len(per_it) // 2])  # the median run
+    it, tm = runs[k][2], runs[k][4]
+    out = {"tets": int(tets), "dofs": int(model.layout.n), "nnz": int(sysm.pattern.nnz),
+           "build_s": build.cpu, "equilibrium_s": runs[k][3], "iterations": it,
+           "newton_iter_s": per_it[k], "newton_iter_runs_s": per_it, "newton_iter_wall_s": runs[k][1],
+           "factor_s": float(np.median(fac_cpu)), "factor_min_s": min(fac_cpu), "factor_max_s": max(fac_cpu),
+           "factorisations_timed": len(fac_cpu), "factor_wall_s": float(np.median(fac_wall)),
+           "steady_iteration": steady, "steady_iter_s": sum(steady.values()),
+           "per_iteration_wall": {k: tm[k] / it for k in ("assembly", "factor", "solve", "line_search")}}
+    if with_adjoint:
+        m = ev.metrics(state)
+        out["cobb_deg"], out["total_force_N"] = m["cobb_deg"], m["total_force_N"]
+        p0 = model.brace_map.p.copy()
+        K = len(p0) // 2
+        fwd, adj, its, fw, aw = [], [], [], [], []
+        for k, dp in ((K, 1e-3), (K + 1, -1e-3), (1, 2e-3)):  # e_1, e_2 by 1 mm; s_2 by 0.2 %
+            p = p0.copy()
+            p[k] += dp
+            with Clock() as f:
+                state, info = ev.equilibrium(p)
+            with Clock() as a:
+                ev.gradient(state)
+            fwd.append(f.cpu), adj.append(a.cpu), fw.append(f.wall), aw.append(a.wall)
+            its.append(info.iterations)
+        r = [a / f for a, f in zip(adj, fwd)]
+        out.update(forward_warm_s=float(np.median(fwd)), forward_warm_iterations=its,
+                   adjoint_s=float(np.median(adj)), adjoint_over_forward=float(np.median(r)),
+                   adjoint_over_forward_range=[min(r), max(r)], forward_warm_wall_s=float(np.median(fw)),
+                   adjoint_wall_s=float(np.median(aw)))
+    out["peak_rss_gb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 ** 2
+    return out
+
+
+def child_optimize(path, method, steps):
+    """`optimize` as the CLI runs it (cold start from rest), capped at `steps` L-BFGS iterations."""
+    from brace_cli.objective import Evaluator
+    from brace_cli.optimization import optimize
+    model = _load(path, [f"optimizer.max_iterations={steps}"] if steps else [])
+    cfg, b = model.cfg, model.brace
+    from brace_cli.errors import BraceError
+    ev = Evaluator(model)
+    clock = Clock()
+    try:
+        with clock:
+            res = optimize(ev, b["design_initial"], b["design_bounds"], method, cfg["optimizer"],
+                           cfg["gradient"]["fd_eps"], cfg["gradient"]["fd_scheme"])
+    except BraceError as exc:  # reported, not hidden: the ratio is then missing
+        return {"failed": str(exc), "cpu_s": clock.cpu, "wall_s": clock.wall, "solves": ev.solves,
+                "newton_iterations": ev.newton_iterations}
+    return {"cpu_s": clock.cpu, "wall_s": clock.wall, "steps": res["steps"], "evaluations": res["evaluations"],
+            "solves": res["solves"], "newton_iterations": ev.newton_iterations, "message": res["message"],
+            "objective": float(res["history"][-1, 0]), "design_size": int(len(b["design_initial"]))}
+
+
+# -- the benchmark ------------------------------------------------------------------------------
+def fmt_goal(key, value):
+    if key not in GOALS or value is None:
+        return ""
+    op, g = GOALS[key]
+    ok = value <= g if op == "<=" else value >= g
+    return f"goal {op} {g:g}: {'met' if ok else 'NOT met'}"
 
 
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default=str(ROOT / "results/bench.json"))
-    ap.add_argument("--fine-volume", default="4e-7", help="mesh.max_volume_m3 of the fine mesh (~50k tets)")
+    ap.add_argument("--fd-steps", type=int, default=5, help="L-BFGS iterations of the FD/adjoint comparison")
+    ap.add_argument("--quick", action="store_true", help="skip the 50k and 100k meshes and K=12")
+    ap.add_argument("--child", nargs="+", help=argparse.SUPPRESS)
     args = ap.parse_args()
-    out = {}
+    if args.child:
+        kind, *rest = args.child
+        res = child_engine(rest[0], rest[1] == "1") if kind == "engine" else child_optimize(rest[0], rest[1], int(rest[2]))
+        print(json.dumps(res))
+        return
+    out, absolute = {}, {}
+    t_all = time.perf_counter()
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
-        mesh = bench_mesh(tmp, out, args.fine_volume)
-        bench_engine(tmp, out, mesh)
+        subject = ROOT / "subjects/S1.yaml"
+        # 1. the mesh sweep: Newton iteration vs factorisation at every size ------------------
+        sweep = [s for s in SWEEP if not (args.quick and s[0] in ("50k", "100k"))]
+        rows = []
+        for label, vol in sweep:
+            extra = ["--set", f"mesh.max_volume_m3={vol}"] if vol else []
+            t_mesh = cli("mesh", subject, "-o", tmp / f"mesh_{label}.h5", *extra)
+            cli("init-brace", tmp / f"mesh_{label}.h5", "-o", tmp / f"brace_{label}.h5")
+            r = child("engine", tmp / f"brace_{label}.h5", int(label == "default"))
+            r["label"], r["mesh_s"] = label, t_mesh
+            rows.append(r)
+            print(f"[{time.perf_counter() - t_all:6.0f} s] {label:>7s}: {r['tets']:6d} tets, {r['dofs']:6d} DoFs: "
+                  f"equilibrium {r['equilibrium_s']:.2f} s CPU / {r['iterations']} it = {1e3 * r['newton_iter_s']:.1f} ms per "
+                  f"iteration (runs {', '.join(f'{1e3 * t:.1f}' for t in r['newton_iter_runs_s'])}; wall "
+                  f"{1e3 * r['newton_iter_wall_s']:.1f}); factorisation {1e3 * r['factor_s']:.1f} ms "
+                  f"({1e3 * r['factor_min_s']:.1f}-{1e3 * r['factor_max_s']:.1f}; wall {1e3 * r['factor_wall_s']:.1f}); "
+                  f"peak RSS {r['peak_rss_gb']:.2f} GB",
+                  flush=True)
+        absolute["sweep"] = rows
+        dflt = next(r for r in rows if r["label"] == "default")
+        out["newton_iter_over_factor"] = dflt["steady_iter_s"] / dflt["factor_s"]
+        out["newton_iter_over_factor_cold"] = dflt["newton_iter_s"] / dflt["factor_s"]
+        absolute["steady_iteration_s"] = dflt["steady_iteration"]
+        absolute["newton_iter_s"], absolute["factor_s"] = dflt["newton_iter_s"], dflt["factor_s"]
+        absolute["newton_iter_wall_s"], absolute["factor_wall_s"] = dflt["newton_iter_wall_s"], dflt["factor_wall_s"]
+        absolute["newton_iter_split_wall_s"] = dflt["per_iteration_wall"]
+        absolute["tets"], absolute["dofs"], absolute["hessian_nnz"] = dflt["tets"], dflt["dofs"], dflt["nnz"]
+        out["adjoint_over_forward"] = dflt["adjoint_over_forward"]
+        for k in ("adjoint_over_forward_range", "forward_warm_s", "forward_warm_iterations", "adjoint_s",
+                  "forward_warm_wall_s", "adjoint_wall_s", "cobb_deg", "total_force_N"):
+            absolute[k] = dflt[k]
+        x = np.log([r["tets"] for r in rows])
+        y = np.log([r["newton_iter_s"] for r in rows])
+        out["newton_iter_slope"] = float(np.polyfit(x, y, 1)[0])
+        absolute["newton_iter_slope_tets"] = [rows[0]["tets"], rows[-1]["tets"]]
+        absolute["factor_slope"] = float(np.polyfit(x, np.log([r["factor_s"] for r in rows]), 1)[0])
+        big = [r for r in rows if r["label"] == "100k"]
+        out["peak_rss_gb_100k"] = big[0]["peak_rss_gb"] if big else None
+        if big:
+            absolute["tets_100k"] = big[0]["tets"]
+        # 2. optimisation: adjoint at the default settings, via the CLI ------------------------
+        cli("simulate", tmp / "brace_default.h5", "-o", tmp / "sim.h5")
+        out["optimize_wall_s"], opt_cpu = cli("optimize", tmp / "sim.h5", "-o", tmp / "opt.h5", "--gradient", "adjoint",
+                                              cpu=True)
+        import h5py
+        with h5py.File(tmp / "opt.h5") as f:
+            o = f["optimization"].attrs
+            absolute["optimize"] = {"steps": int(o["steps"]), "evaluations": int(o["evaluations"]), "cpu_s": opt_cpu,
+                                    "message": str(o["message"]),
+                                    "in_process_wall_s": float(o["wall_s"]), "cobb_deg": float(f["metrics"].attrs["cobb_deg"]),
+                                    "total_force_N": float(f["metrics"].attrs["total_force_N"])}
+        print(f"[{time.perf_counter() - t_all:6.0f} s] optimize (adjoint, CLI): {out['optimize_wall_s']:.1f} s "
+              f"({opt_cpu:.1f} s CPU), "
+              f"{absolute['optimize']['steps']} steps, {absolute['optimize']['evaluations']} evaluations", flush=True)
+        # 3. FD vs adjoint optimisation for K = 3, 6, 12 heights ------------------------------
+        absolute["fd_vs_adjoint"] = {}
+        for K in ((3, 6) if args.quick else (3, 6, 12)):
+            bf = tmp / f"brace_K{K}.h5"
+            cli("init-brace", tmp / "mesh_default.h5", "-o", bf, "--set", f"design.n_heights={K}")
+            a = child("optimize", bf, "adjoint", args.fd_steps)
+            f_ = child("optimize", bf, "fd", args.fd_steps)
+            ok = "failed" not in a and "failed" not in f_
+            out[f"fd_over_adjoint_K{K}"] = f_["cpu_s"] / a["cpu_s"] if ok else None
+            absolute["fd_vs_adjoint"][f"K{K}"] = {"adjoint": a, "fd": f_}
+            if ok:  # the cost of one value-and-gradient, FD over adjoint (the K scaling itself)
+                absolute["fd_vs_adjoint"][f"K{K}"]["per_evaluation_ratio"] = \
+                    (f_["cpu_s"] / f_["evaluations"]) / (a["cpu_s"] / a["evaluations"])
+            desc = lambda r: (f"{r['cpu_s']:.1f} s CPU, {r['wall_s']:.1f} wall ({r['evaluations']} evaluations, "  # noqa: E731
+                              f"{r['solves']} solves)" if "failed" not in r else f"FAILED after {r['cpu_s']:.1f} s: {r['failed']}")
+            print(f"[{time.perf_counter() - t_all:6.0f} s] K={K:2d}: fd {desc(f_)} / adjoint {desc(a)}"
+                  + (f" = {f_['cpu_s'] / a['cpu_s']:.2f}" if ok else ""), flush=True)
+    absolute["bench_wall_s"] = time.perf_counter() - t_all
+    absolute["machine"] = {"cpus": os.cpu_count(), "loadavg_at_end": list(os.getloadavg())}
+    result = dict(out)
+    result["absolute"] = absolute
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
-    print(json.dumps(out, indent=2))
+    Path(args.out).write_text(json.dumps(result, indent=2) + "\n")
+    print()
+    A = absolute
+    st = A["steady_iteration_s"]
+    beside = {
+        "newton_iter_over_factor": f"iteration at the equilibrium {1e3 * sum(st.values()):.1f} ms = "
+                                   + " + ".join(f"{k} {1e3 * v:.1f}" for k, v in st.items())
+                                   + f" / factorisation {1e3 * A['factor_s']:.1f} ms CPU ({A['tets']} tets, {A['dofs']} DoFs)",
+        "newton_iter_over_factor_cold": f"mean iteration of the braced solve from rest {1e3 * A['newton_iter_s']:.1f} ms CPU "
+                                        f"(PSD iterations, contact re-location, re-assignment passes included; wall "
+                                        f"{1e3 * A['newton_iter_wall_s']:.1f} / {1e3 * A['factor_wall_s']:.1f})",
+        "adjoint_over_forward": f"adjoint {1e3 * A['adjoint_s']:.1f} ms / warm forward {1e3 * A['forward_warm_s']:.0f} ms CPU "
+                                f"(range {A['adjoint_over_forward_range'][0]:.3f}-{A['adjoint_over_forward_range'][1]:.3f}; "
+                                f"wall {1e3 * A['adjoint_wall_s']:.1f} / {1e3 * A['forward_warm_wall_s']:.0f})",
+        "optimize_wall_s": f"{A['optimize']['steps']} L-BFGS steps, {A['optimize']['evaluations']} evaluations, "
+                           f"{A['optimize']['cpu_s']:.1f} s CPU",
+        "newton_iter_slope": f"tets {A['newton_iter_slope_tets'][0]}-{A['newton_iter_slope_tets'][1]}; "
+                             f"factorisation alone {A['factor_slope']:.2f}",
+        "peak_rss_gb_100k": f"{A.get('tets_100k', '-')} tets",
+    }
+    for K, v in A["fd_vs_adjoint"].items():
+        beside[f"fd_over_adjoint_{K}"] = f"fd {v['fd']['cpu_s']:.1f} s / adjoint {v['adjoint']['cpu_s']:.1f} s CPU " \
+                                        f"({args.fd_steps} L-BFGS iterations each; {v['fd']['solves']} / " \
+                                        f"{v['adjoint']['solves']} equilibria; per evaluation " \
+                                        f"{v.get('per_evaluation_ratio', float('nan')):.2f})"
+    for k, v in out.items():
+        val = "-" if v is None else f"{v:.3f}"
+        print(f"{k:26s} {val:>9s}   {beside.get(k, '')}   {fmt_goal(k, v)}")
+    print(f"\nwrote {args.out} ({A['bench_wall_s']:.0f} s)")
 
 
 if __name__ == "__main__":

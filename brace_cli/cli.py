@@ -23,6 +23,9 @@ class BraceGroup(click.Group):
             return super().invoke(ctx)
         except BraceError as exc:
             _fail(ctx, f"error: {exc}", exc.exit_code)
+        except click.UsageError as exc:  # one line too (click's default prints the usage block)
+            cmd = exc.ctx.command_path if exc.ctx is not None else ctx.command_path
+            _fail(ctx, f"error: {cmd}: {exc.format_message()} (see {cmd} --help)", exc.exit_code)
         except (click.exceptions.Exit, click.ClickException, click.Abort):
             raise
         except KeyboardInterrupt:
@@ -64,7 +67,8 @@ def _register():
     from .commands import mesh, inspect_cmd  # noqa: local imports keep `brace --help` fast
     for module in (mesh, inspect_cmd):
         main.add_command(module.command)
-    for name in ("init_brace", "simulate", "optimize", "gradcheck", "report", "export", "sweep"):
+    for name in ("init_brace", "simulate", "optimize", "gradcheck", "report", "export", "sweep",
+                 "export_subject"):
         try:
             module = __import__(f"brace_cli.commands.{name}", fromlist=["command"])
         except ModuleNotFoundError as exc:
@@ -78,4 +82,4 @@ _register()
 
 
 if __name__ == "__main__":
-    main()
+    main(prog_name="brace")  # `python -m brace_cli.cli` names itself like the console script

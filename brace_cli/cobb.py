@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["endplate_angles", "cobb_angle", "cobb_angle_fixed", "frontal_tilt"]
+__all__ = ["endplate_angles", "cobb_angle", "cobb_angle_fixed", "frontal_tilt", "main_curve"]
 
 
 def frontal_tilt(v: np.ndarray) -> np.ndarray:
@@ -96,3 +96,35 @@ def cobb_angle_fixed(v_sup_world: np.ndarray, v_inf_world: np.ndarray
     d = a_s - a_i
     s = -1.0 if d < 0.0 else 1.0
     return abs(d), s * g_s, -s * g_i
+
+
+def main_curve(rotations: np.ndarray, endplate_sup: np.ndarray, endplate_inf: np.ndarray,
+               centres: np.ndarray, names=None) -> dict:
+    """The main curve as a subject file describes it, measured on a spine.
+
+    End vertebrae and angle from ``cobb_angle``; the apex is the vertebra strictly between
+    the ends whose centre lies farthest (frontal plane) from the chord through the end
+    vertebrae's centres (the most laterally deviated vertebra, SRS); the convex side is
+    the side it deviates to (toward -x = patient's right).  Returns a dict with
+    ``cobb_deg, upper_end, lower_end, apex, convex_side``; ``apex`` and ``convex_side``
+    are None when the ends are adjacent (no vertebra between them).
+    """
+    names = list(names) if names is not None else (
+        [f"T{i}" for i in range(1, 13)] + [f"L{i}" for i in range(1, 6)])
+    angle, iu, il = cobb_angle(rotations, endplate_sup, endplate_inf)
+    c = np.asarray(centres, dtype=float)[:, :2]
+    out = {"cobb_deg": float(np.degrees(angle)), "upper_end": names[iu], "lower_end": names[il],
+           "apex": None, "convex_side": None}
+    if il - iu < 2:
+        return out
+    p0, p1 = c[iu], c[il]
+    between = np.arange(iu + 1, il)
+    # lateral offset from the chord at each vertebra's height, x - x_chord(y); the ends
+    # are at different heights (the spine runs downward from T1), so the chord is a graph
+    # x(y) and the farthest vertebra also has the largest perpendicular distance
+    slope = (p1[0] - p0[0]) / (p1[1] - p0[1])
+    dev = c[between, 0] - (p0[0] + (c[between, 1] - p0[1]) * slope)
+    k = int(np.argmax(np.abs(dev)))
+    out["apex"] = names[between[k]]
+    out["convex_side"] = "right" if dev[k] < 0 else "left"
+    return out

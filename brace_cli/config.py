@@ -62,7 +62,12 @@ def merge_checked(base, over, source, prefix=""):
 
 def check_value(ref, value, source, path):
     if ref is None or value is None:
-        return value
+        if isinstance(value, str) and path in LIMITS:
+            try:
+                value = float(value)
+            except ValueError:
+                pass
+        return check_limits(path, value, source)
     if isinstance(ref, bool):
         if not isinstance(value, bool):
             raise ConfigError(source, path, f"expected true/false, got {value!r}")
@@ -77,18 +82,145 @@ def check_value(ref, value, source, path):
             raise ConfigError(source, path, f"expected a number, got {value!r}")
         if not math.isfinite(value):
             raise ConfigError(source, path, f"expected a finite number, got {value!r}")
-        return float(value) if isinstance(ref, float) else value
+        if isinstance(ref, int) and not isinstance(ref, bool):
+            if value != int(value):
+                raise ConfigError(source, path, f"expected an integer, got {value!r}")
+            value = int(value)
+        value = float(value) if isinstance(ref, float) else value
+        return check_limits(path, value, source)
     if isinstance(ref, str):
         if not isinstance(value, str):
             raise ConfigError(source, path, f"expected a string, got {value!r}")
-        return value
+        return check_limits(path, value, source)
     if isinstance(ref, list):
         if not isinstance(value, list):
             raise ConfigError(source, path, f"expected a list, got {value!r}")
         if ref and all(isinstance(r, (int, float)) and not isinstance(r, bool) for r in ref):
-            for v in value:
-                check_value(ref[0] if isinstance(ref[0], float) else 0.0, v, source, path)
-        return value
+            value = [check_value(ref[0] if isinstance(ref[0], float) else 0.0, v, source, f"{path}[{i}]")
+                     for i, v in enumerate(value)]
+        return check_limits(path, value, source)
+    return value
+
+
+# Admissible values of configuration keys, checked where a value enters (pipeline file, --set
+# or a stage file's stored configuration), so a value out of range or in the wrong unit is a
+# one-line ConfigError naming the key before any work is done, not a crash or NaN later.
+# (lo, hi, lo_open, hi_open, unit); None = unbounded on that side.
+LIMITS = {
+    "mesh.max_volume_m3": (0.0, 1e-3, True, False, "m^3"),
+    "mesh.radius_edge_ratio": (1.0, 100.0, False, False, ""),
+    "mesh.min_dihedral_deg": (0.0, 30.0, False, False, "deg"),
+    "tissue.young_Pa": (100.0, 1e9, False, False, "Pa"),
+    "tissue.poisson": (0.0, 0.5, False, True, ""),
+    "design.n_heights": (3, 50, False, False, ""),
+    "brace.offset_m": (0.0, 0.05, False, False, "m"),
+    "brace.gap_m": (0.0, 0.3, True, False, "m"),
+    "brace.n_heights": (2, 1000, False, False, ""),
+    "brace.n_around": (3, 1000, False, False, ""),
+    "brace.bottom_margin_m": (0.0, 0.3, False, False, "m"),
+    "brace.top_margin_m": (0.0, 0.3, False, False, "m"),
+    "brace.height_margin_m": (0.0, 0.3, False, False, "m"),
+    "brace.n_straps": (1, 50, False, False, ""),
+    "brace.k_strap_N_per_m": (0.0, 1e8, False, False, "N/m"),
+    "brace.k_reg_translation_N_per_m": (0.0, 1e9, True, False, "N/m"),
+    "brace.k_reg_rotation_Nm_per_rad": (0.0, 1e8, True, False, "N*m/rad"),
+    "brace.k_reg_hinge_Nm_per_rad": (0.0, 1e8, True, False, "N*m/rad"),
+    "contact.k_contact_N_per_m3": (0.0, 1e13, False, False, "N/m^3"),
+    "contact.smoothing_m": (0.0, 0.01, False, False, "m"),
+    "contact.layer_depth_m": (0.0, 0.5, True, False, "m"),
+    "solver.tolerance_N": (0.0, 1e3, True, False, "N"),
+    "solver.max_iterations": (1, 100000, False, False, ""),
+    "solver.line_search_max_halvings": (1, 200, False, False, ""),
+    "solver.exact_hessian_below_N": (0.0, None, False, False, "N"),
+    "objective.lambda_per_Pa2_m2": (0.0, None, False, False, "1/(Pa^2 m^2)"),
+    "objective.reference_cobb_fraction": (0.0, 1.0, True, False, ""),
+    "objective.reference_force_N": (0.0, None, True, False, "N"),
+    "objective.reference_area_m2": (0.0, 10.0, True, False, "m^2"),
+    "optimizer.max_iterations": (1, 100000, False, False, ""),
+    "optimizer.max_evaluations": (1, 100000, False, False, ""),
+    "optimizer.gtol": (0.0, None, False, False, ""),
+    "optimizer.ftol": (0.0, None, False, False, ""),
+    "gradient.fd_eps": (0.0, 0.1, True, False, "design units"),
+}
+VERTEBRAE = tuple([f"T{i}" for i in range(1, 13)] + [f"L{i}" for i in range(1, 6)])
+COMPONENTS = ("vertebrae", "ribs", "sternum", "pelvis", "tissue", "brace")
+CHOICES = {
+    "tissue.model": ("neohookean-logJ",),
+    "design.brace_bottom": VERTEBRAE,
+    "design.brace_top": VERTEBRAE,
+    "brace.quadrature": ("centroid", "3point"),
+    "gradient.fd_scheme": ("forward", "central"),
+}
+# [lower, upper] pairs that must contain the initial design p0 = (1,..,1, 0,..,0)
+BOUNDS = {
+    "brace.scale_bounds": (1.0, 0.0, 3.0, ""),  # (p0, hard lower, hard upper, unit)
+    "brace.eccentricity_bounds_m": (0.0, -0.2, 0.2, " m"),
+}
+
+
+def _check_components(value, source, path):
+    for i, c in enumerate(value):
+        if c not in COMPONENTS:
+            raise ConfigError(source, f"{path}[{i}]", f"expected one of {'|'.join(COMPONENTS)}, got {c!r}")
+    if "pelvis" not in value:
+        raise ConfigError(source, path, "expected `pelvis` among the components (it anchors the spine)")
+    if "brace" in value and "tissue" not in value:
+        raise ConfigError(source, path, "expected `tissue` with `brace` (the brace presses on the soft tissue)")
+
+
+def _check_loads(value, source, path):
+    for i, load in enumerate(value):
+        where = f"{path}[{i}]"
+        if not isinstance(load, dict) or not isinstance(load.get("bone"), str):
+            raise ConfigError(source, where, f"expected {{bone: NAME, force_N: [fx, fy, fz], moment_Nm: [mx, my, mz]}}, "
+                              f"got {load!r}")
+        for key, vec in load.items():
+            if key == "bone":
+                continue
+            if key not in ("force_N", "moment_Nm"):
+                raise ConfigError(source, f"{where}.{key}", "unknown key (expected bone, force_N, moment_Nm)")
+            ok = isinstance(vec, list) and len(vec) == 3 and all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in vec)
+            if not ok:
+                raise ConfigError(source, f"{where}.{key}", f"expected 3 finite numbers, got {vec!r}")
+
+
+def _interval(lo, hi, lo_open, hi_open, unit):
+    if hi is None:
+        text = f"{'>' if lo_open else '>='} {lo:g}"
+    else:
+        text = f"{lo:g} {'<' if lo_open else '<='} value {'<' if hi_open else '<='} {hi:g}"
+    return f"{text} {unit}".rstrip()
+
+
+def check_limits(path, value, source):
+    """Range, choice and bounds checks of LIMITS/CHOICES/BOUNDS; returns the value."""
+    if path in LIMITS and value is not None:
+        lo, hi, lo_open, hi_open, unit = LIMITS[path]
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(source, path, f"expected a number ({_interval(*LIMITS[path])}), got {value!r}")
+        bad = (value <= lo if lo_open else value < lo) or \
+              (hi is not None and (value >= hi if hi_open else value > hi))
+        if bad or not math.isfinite(value):
+            raise ConfigError(source, path, f"expected {_interval(*LIMITS[path])}, got {value!r}")
+    if path in CHOICES and value not in CHOICES[path]:
+        raise ConfigError(source, path, f"expected one of {'|'.join(CHOICES[path])}, got {value!r}")
+    if path == "scene.components":
+        _check_components(value, source, path)
+    if path == "scene.loads":
+        _check_loads(value, source, path)
+    if path in BOUNDS:
+        p0, hard_lo, hard_hi, unit = BOUNDS[path]
+        if len(value) != 2:
+            raise ConfigError(source, path, f"expected [lower, upper], got {value!r}")
+        lo, hi = value
+        if lo > hi:
+            raise ConfigError(source, path, f"expected lower <= upper, got lower {lo:g} > upper {hi:g}")
+        if not (hard_lo <= lo and hi <= hard_hi):
+            raise ConfigError(source, path, f"expected bounds within [{hard_lo:g}, {hard_hi:g}]{unit}, got {value!r}")
+        if not (lo <= p0 <= hi):
+            raise ConfigError(source, path, f"expected bounds containing the initial design {p0:g}{unit}, "
+                              f"got {value!r}")
     return value
 
 
@@ -131,7 +263,13 @@ def _apply_file(cfg, path, depth):
     if path.resolve() == DEFAULT_PIPELINE:
         return cfg
     if base is not None:
+        if not isinstance(base, str):
+            raise ConfigError(path, "base", f"expected a pipeline file name, got {base!r}")
         base_path = (path.parent / base).resolve()
+        if not base_path.exists() and (PIPELINE_DIR / base).exists():
+            base_path = (PIPELINE_DIR / base).resolve()  # `base: default.yaml` from anywhere
+        if not base_path.is_file():
+            raise ConfigError(path, "base", f"expected an existing pipeline file, {base_path} does not exist")
         if base_path != DEFAULT_PIPELINE:
             cfg = _apply_file(cfg, base_path, depth + 1)
     return merge_checked(cfg, data, path)

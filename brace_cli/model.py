@@ -1,7 +1,10 @@
 """Scene -> System: DoFs and energy terms only for the components a scene lists.
 
 Terms are thin adapters from the energy units in `energies/` (point-space value, gradient,
-element Hessians) to the quantities of `system.Quantities`.
+element Hessians) to the quantities of `system.Quantities`. Each term has
+`evaluate(Y, state, gradient, hessian, project)` and `hessian(ev, Y, state, project)`; the
+latter builds the element Hessians later from an evaluation (Newton needs the residual before
+it knows whether to project), reusing what the evaluation computed.
 """
 import numpy as np
 
@@ -10,32 +13,54 @@ from .energies.joints import joint_terms
 from .energies.loads import applied_force_terms, applied_moment_terms
 from .energies.regularization import regularization_terms
 from .energies.strap import strap_terms
-from .energies.tissue import neohookean, tet_reference
-from .system import Layout, Quantities, State, System, TermEval
+from .energies.tissue import (UPPER, deformation, element_hessian_blocks, energy_gradient, kinematics,
+                               shape_gradients, strain_energy_density, tet_reference)
+from .system import Blocks, Layout, Quantities, State, System, TermEval
 
 
 class TissueTerm:
     """W_tissue: Neo-Hookean (log J) on the tetrahedra; quantities = tissue nodes."""
     name = "tissue"
+    reuses = True  # evaluate(..., prev=) takes F, J from an energy-only evaluation
 
     def __init__(self, node_q, nodes, tets, mu, lam):
         self.q = node_q
         self.tets = np.asarray(tets, np.int64)
         self.Dm_inv, self.volume = tet_reference(nodes, self.tets)
+        self.G = shape_gradients(self.Dm_inv)  # constant: computed once
         self.mu, self.lam = mu, lam
+        m = len(self.tets)
+        self.mu_e, self.lam_e = np.full(m, float(mu)), np.full(m, float(lam))
+        a, b = UPPER  # the constant part μ V (g_a·g_b) of the element Hessians
+        self.GG = (self.mu_e * self.volume)[:, None] * np.einsum("epj,epj->ep", self.G[:, a], self.G[:, b])
         self.Qe = self.q[self.tets]
 
     def static_elements(self):
         return [self.Qe]
 
-    def evaluate(self, Y, state, gradient, hessian, project):
+    def prepare(self, assembler):
+        assembler.plan(self.Qe, "tissue", UPPER, component_major=True)
+
+    def evaluate(self, Y, state, gradient, hessian, project, prev=None):
         x = Y[self.q]
-        E, g, H = neohookean(x, self.tets, self.Dm_inv, self.volume, self.mu, self.lam,
-                             hessian=hessian, project=project)
+        FJ = prev.info.get("FJ") if prev is not None else None
+        if not (gradient or hessian):  # line-search trials: the energy only (F, J kept for later)
+            FJ = deformation(x, self.tets, self.Dm_inv, self.volume)
+            psi = strain_energy_density(FJ[0], self.mu_e, self.lam_e, J=FJ[1])
+            return TermEval(float(np.sum(self.volume * psi)), info={"FJ": FJ})
+        kin = kinematics(x, self.tets, self.Dm_inv, self.volume, FJ)
+        E, g = energy_gradient(kin, self.G, self.tets, self.volume, self.mu_e, self.lam_e, len(x))
         if not np.isfinite(E):
             return TermEval(np.inf)
-        hess = [(self.Qe, H, "tissue")] if hessian else []
-        return TermEval(E, self.q, g, hess, info={"projected": True})
+        ev = TermEval(E, self.q, g, info={"projected": True, "unique_index": True, "kin": kin})
+        if hessian:
+            ev.hess = self.hessian(ev, Y, state, project)
+        return ev
+
+    def hessian(self, ev, Y, state, project):
+        Hb = element_hessian_blocks(*ev.info["kin"], self.G, self.volume, self.mu_e, self.lam_e,
+                                    project=project, GG=self.GG)
+        return [(self.Qe, Blocks(Hb, *UPPER, component_major=True), "tissue")]
 
 
 class JointTerm:
@@ -65,6 +90,11 @@ class JointTerm:
         return TermEval(float(E.sum()), self.Qe.ravel(), g.reshape(-1, 3),
                         [(self.Qe, H, "joints")] if hessian else [])
 
+    def hessian(self, ev, Y, state, project):
+        if len(self.Qe) == 0:
+            return []
+        return self.evaluate(Y, state, True, True, project).hess
+
 
 class LoadTerm:
     """Applied forces (at a bone's origin) and pure moments on named bones."""
@@ -89,6 +119,9 @@ class LoadTerm:
         hess = [(self.qu, Hm, "loads_m")] if hessian else []
         return TermEval(float(np.sum(Ef) + np.sum(Em)), idx, g, hess)
 
+    def hessian(self, ev, Y, state, project):
+        return self.evaluate(Y, state, True, True, project).hess
+
 
 class BraceMap:
     """Brace points X(q; p): design transform of reference points, then the brace pose."""
@@ -97,6 +130,7 @@ class BraceMap:
         from . import brace as brace_geo
         self.geo = brace_geo
         self.ref, self.half = np.asarray(ref_points, float), np.asarray(half)
+        self.half_index = [np.flatnonzero(self.half == h) for h in (brace_geo.LEFT, brace_geo.RIGHT)]
         self.heights, self.center_x = np.asarray(heights, float), float(center_x)
         self.hinge = np.asarray(hinge_point, float)
         self.n_points = len(self.ref)
@@ -105,9 +139,105 @@ class BraceMap:
     def set_design(self, p):
         self.p = np.asarray(p, float).copy()
         self.d, self.dd_dp = self.geo.design_transform(self.ref, self.p, self.heights, self.center_x)
+        self.r = self.d - self.hinge
+
+    def frame(self, q):
+        return BraceFrame(self, q)
 
     def evaluate(self, q, second=False):
+        """All per-point derivatives as arrays (brace.brace_point_derivatives); for checks."""
         return self.geo.brace_point_derivatives(q, self.d, self.dd_dp, self.half, self.hinge)
+
+
+class BraceFrame:
+    """The brace map at one q: X of every point, and its derivatives as reductions.
+
+    Per half X = G(θ, α) r + h + t with r = d − h (brace.brace_point_derivatives), so
+    ∂X/∂v = (∂_v G) r and ∂²X/∂v∂w = (∂_vw G) r for v, w ∈ (θx, θy, θz, α). Sums over points
+    such as Σ_b g_b·∂X_b/∂q or Σ_b g_b·∂²X_b/∂q² then need only M = Σ_b g_b r_bᵀ per half
+    (a 3×3 matrix), instead of 3×7×7 arrays per point.
+    """
+
+    def __init__(self, bmap, q):
+        from .brace import _half_rotations
+        self.map, self.q = bmap, np.asarray(q, float)
+        r = bmap.r
+        X = np.empty_like(r)
+        self.halves = []
+        for idx, sigma in zip(bmap.half_index, (-1.0, 1.0)):  # LEFT (σ = −1), RIGHT (σ = +1)
+            G0, G1, G2 = _half_rotations(self.q[3:6], self.q[6], sigma)
+            X[idx] = r[idx] @ G0.T
+            self.halves.append((idx, G0, G1, G2))
+        self.X = X + bmap.hinge + self.q[:3]
+        self._half_of = bmap.half
+
+    def _per_half(self, i):
+        """For point indices i: [(positions in i, G0, G1, G2)] per half."""
+        h = self._half_of[i]
+        return [(np.flatnonzero(h == hf), G0, G1, G2) for hf, (_, G0, G1, G2) in zip((0, 1), self.halves)]
+
+    def jacobian(self, i):
+        """∂X/∂q (m,3,7) of the points i."""
+        i = np.asarray(i)
+        J = np.zeros((len(i), 3, 7))
+        J[:, [0, 1, 2], [0, 1, 2]] = 1.0
+        r = self.map.r[i]
+        for m, G0, G1, G2 in self._per_half(i):
+            J[m, :, 3:] = np.einsum("kij,nj->nik", G1, r[m])
+        return J
+
+    def _moments(self, g):
+        """M = Σ_b g_b r_bᵀ per half, for point-space vectors g (n_points,3)."""
+        return [(g[idx].T @ self.map.r[idx], G0, G1, G2) for idx, G0, G1, G2 in self.halves]
+
+    def grad(self, g):
+        """Σ_b (∂X_b/∂q)ᵀ g_b (7,)."""
+        out = np.zeros(7)
+        out[:3] = g.sum(axis=0)
+        for M, G0, G1, G2 in self._moments(g):
+            out[3:] += np.einsum("kij,ij->k", G1, M)
+        return out
+
+    def geometric(self, g):
+        """Σ_b g_b·∂²X_b/∂q² (7,7) (translations enter linearly)."""
+        out = np.zeros((7, 7))
+        for M, G0, G1, G2 in self._moments(g):
+            out[3:, 3:] += np.einsum("klij,ij->kl", G2, M)
+        return out
+
+    def apply(self, v):
+        """(∂X/∂q) v (n_points,3) for a brace-DoF direction v (7,)."""
+        out = np.empty_like(self.X)
+        for idx, G0, G1, G2 in self.halves:
+            out[idx] = self.map.r[idx] @ np.einsum("k,kij->ij", v[3:], G1).T
+        return out + v[:3]
+
+    def design_grad(self, g):
+        """Σ_b g_b·∂X_b/∂p (P,): ∂X/∂p = G dd/dp."""
+        dd = self.map.dd_dp
+        return sum(np.einsum("nj,njp->p", g[idx] @ G0, dd[idx]) for idx, G0, G1, G2 in self.halves)
+
+    def design_jacobian(self):
+        """∂X/∂p (n_points,3,P) = G dd/dp."""
+        dd = self.map.dd_dp
+        out = np.empty(dd.shape)
+        for idx, G0, G1, G2 in self.halves:
+            out[idx] = np.einsum("ij,njp->nip", G0, dd[idx])
+        return out
+
+    def design_mixed_matrix(self, g):
+        """Σ_b (∂²X_b/∂q∂p)ᵀ g_b (7,P): row 3+k is Σ_b g_b·(∂_k G) dd_b/dp (translations: 0)."""
+        dd = self.map.dd_dp
+        out = np.zeros((7, dd.shape[2]))
+        for idx, G0, G1, G2 in self.halves:
+            out[3:] += np.einsum("kij,ni,njp->kp", G1, g[idx], dd[idx])
+        return out
+
+    def design_mixed(self, g, v):
+        """Σ_b g_b·(∂²X_b/∂q∂p v) (P,) for v (7,): ∂²X/∂v_k∂p = (∂_k G) dd/dp."""
+        dd = self.map.dd_dp
+        return sum(np.einsum("nj,njp->p", g[idx] @ np.einsum("k,kij->ij", v[3:], G1), dd[idx])
+                   for idx, G0, G1, G2 in self.halves)
 
 
 class ContactTerm:
@@ -136,8 +266,20 @@ class ContactTerm:
     def static_elements(self):
         return []  # dynamic; the pattern covers it (dense brace rows + the tets' own blocks)
 
-    def reassign(self, Y):
-        """Update assignments for the configuration Y; returns how many changed."""
+    def visited(self, keys=None):
+        """`keys` (sorted codes point·(n_tets+1) + tet+1) with the current assignments added."""
+        cur = np.arange(len(self.assign)) * (len(self.tets) + 1) + self.assign + 1
+        return np.union1d(cur, keys) if keys is not None else np.unique(cur)
+
+    def reassign(self, Y, visited=None):
+        """Update assignments for the configuration Y; returns how many changed.
+
+        `visited` (from `visited`): assignments a point already had in this equilibrium; a point
+        that would go back to one of them keeps its current tet instead. It sits on the face
+        between the two, where φ has a kink, and would otherwise alternate between them forever
+        (each tet's affine extension pushes it across the face); either extension is accurate
+        there to O(slack · jump of ∇φ).
+        """
         xn, X = Y[self.node_q], Y[self.bq]
         a = self.assign
         redo = a < 0
@@ -151,6 +293,9 @@ class ContactTerm:
             return 0
         t_new, _ = self.locator.locate(xn, X[idx])
         # a point that left its tet but lies in no candidate tet is outside the trunk
+        if visited is not None:
+            back = np.isin(idx * (len(self.tets) + 1) + t_new + 1, visited) & (t_new != a[idx])
+            t_new[back] = a[idx][back]
         changed = int(np.sum(t_new != a[idx]))
         a[idx] = t_new
         return changed
@@ -162,9 +307,27 @@ class ContactTerm:
         self.last = r
         act = r["active"]
         Qe = np.concatenate([self.bq[act][:, None], self.node_q[r["tets"]]], axis=1)
-        hess = [(Qe, r["H"], None)] if hessian and len(act) else []
-        return TermEval(float(r["energy"]), Qe.ravel(), r["grad"].reshape(-1, 3), hess,
-                        info={"Qe": Qe, "grad_e": r["grad"], "H_e": r.get("H"), "result": r})
+        ev = TermEval(float(r["energy"]), Qe.ravel(), r["grad"].reshape(-1, 3),
+                      info={"Qe": Qe, "grad_e": r["grad"], "H_e": r.get("H"), "result": r,
+                            "tet": self.assign[act].copy()})
+        if hessian:
+            ev.hess = self._hess(ev)
+        return ev
+
+    def _hess(self, ev):
+        # slots 1..4 are the nodes of the assigned tets, in tet order: the assembler reuses the
+        # tissue term's scatter plan for them
+        Qe = ev.info["Qe"]
+        return [(Qe, ev.info["H_e"], ("tets", ev.info["tet"]))] if len(Qe) else []
+
+    def hessian(self, ev, Y, state, project):
+        xn, X = Y[self.node_q], Y[self.bq]
+        assign = np.full(len(self.bq), -1)
+        assign[ev.info["result"]["active"]] = ev.info["tet"]  # the evaluation's assignment
+        r = contact_energy.contact_terms(X, self.w, xn, self.tets, self.phi, assign, self.k,
+                                         hessian=True, smoothing=self.smoothing)
+        ev.info["H_e"] = r["H"]
+        return self._hess(ev)
 
 
 class StrapTerm:
@@ -184,6 +347,9 @@ class StrapTerm:
                         [(self.Qe, H, "strap")] if hessian else [],
                         info={"Qe": self.Qe, "grad_e": g, "H_e": H})
 
+    def hessian(self, ev, Y, state, project):
+        return [(self.Qe, ev.info["H_e"], "strap")]
+
 
 class RegTerm:
     """W_reg = ½ Σ k_i q_i² on the brace DoFs (directly in DoF space)."""
@@ -200,6 +366,11 @@ class RegTerm:
         ev = TermEval(float(E))
         ev.dof = (np.arange(7), g, H if hessian else None)
         return ev
+
+    def hessian(self, ev, Y, state, project):
+        E, g, H = regularization_terms(state.q, self.k)
+        ev.dof = (np.arange(7), g, H)
+        return []
 
 
 class Model:

@@ -25,6 +25,11 @@ class SolverSettings:
     max_halvings: int = 30
     exact_below_N: float = 1.0
     armijo: float = 1e-4
+    # below this residual (the contact assignments are frozen, steps are small) the Newton
+    # system is first solved by CG preconditioned with the previous factorisation
+    reuse_factor_below_N: float = 1.0
+    inner_rtol: float = 1e-9
+    inner_max_iterations: int = 8
 
     @classmethod
     def from_config(cls, cfg):
@@ -43,28 +48,91 @@ class SolveInfo:
     t_assembly: float = 0.0
     t_factor: float = 0.0
     t_solve: float = 0.0
+    t_line_search: float = 0.0
     t_total: float = 0.0
     factorizations: int = 0
+    evaluation: dict = None  # the final state's System.evaluate result
 
 
 class Factorizer:
-    """CHOLMOD with one symbolic analysis per pattern, numeric refactorisation per call."""
+    """CHOLMOD with one symbolic analysis per pattern, numeric refactorisation per call.
+
+    `solve_near(A, b)` solves with a matrix A close to the last one factorised (a Newton step
+    near equilibrium, or the adjoint at the converged state one step after Newton's last
+    factorisation): conjugate gradients preconditioned by the existing factor, falling back to
+    factorising A.
+    """
 
     def __init__(self):
         self.symbolic = None
+        self.valid = False  # holds a numeric factor
 
     def factor(self, A):
         if self.symbolic is None:
-            self.symbolic = analyze(A, mode="supernodal")
+            # nested dissection (METIS) fills less than the default AMD on these 3D meshes:
+            # ~10 % fewer entries in L and a quarter less factorisation time at 10k tets
+            try:
+                self.symbolic = analyze(A, mode="supernodal", ordering_method="metis")
+            except Exception:  # CHOLMOD built without METIS
+                self.symbolic = analyze(A, mode="supernodal")
+        self.valid = False
         self.symbolic.cholesky_inplace(A)
+        self.valid = True
         return self.symbolic
+
+    def solve_near(self, A, b, rtol=1e-11, max_iterations=30):
+        """x with ‖A x − b‖ ≤ rtol ‖b‖; raises CholmodNotPositiveDefiniteError if A is not PD.
+
+        Sets `factored` (it fell back to factorising A) and `iterations` (of CG)."""
+        self.factored, self.iterations = False, 0
+        if self.valid:
+            x, self.iterations = _pcg(A, b, self.symbolic, rtol, max_iterations)
+            if x is not None:
+                return x
+        self.factored = True
+        return self.factor(A)(b)
+
+
+def _pcg(A, b, M, rtol, max_iterations):
+    """Preconditioned conjugate gradients (preconditioner solve M(r)): (x, iterations), x None
+    if not converged or A shows non-positive curvature."""
+    nb = float(np.linalg.norm(b))
+    if nb == 0.0:
+        return np.zeros_like(b), 0
+    x = M(b)
+    r = b - A @ x
+    z = M(r)
+    p = z.copy()
+    rz = float(r @ z)
+    for k in range(max_iterations):
+        if np.linalg.norm(r) <= rtol * nb:
+            return x, k
+        Ap = A @ p
+        pAp = float(p @ Ap)
+        if not pAp > 0:
+            return None, k
+        a = rz / pAp
+        x += a * p
+        r -= a * Ap
+        z = M(r)
+        rz_new = float(r @ z)
+        p = z + (rz_new / rz) * p
+        rz = rz_new
+    return (x if np.linalg.norm(r) <= rtol * nb else None), max_iterations
 
 
 def solve(system, state, settings=None, factorizer=None, label="equilibrium", refresh=None):
     """Static equilibrium from `state`. Returns (state, SolveInfo); raises ConvergenceError.
 
-    `refresh(state, residual)`, if given, runs before each iteration and returns True when it
-    changed the energy (e.g. new contact assignments): the state is then re-evaluated.
+    `refresh(state, residual)`, if given, runs after each accepted step (with the residual
+    before the step) and returns True when it changed the energy (e.g. new contact
+    assignments); the new state is evaluated after it.
+
+    Per iteration: one Hessian, built from the evaluation that gave the residual (no second
+    evaluation of the state), one numeric factorisation (near equilibrium: CG preconditioned
+    by the previous one, `reuse_factor_below_N`), and energy-only line-search trials; the
+    accepted point's gradient is its one gradient evaluation. `info.evaluation` is the final
+    state's evaluation (the adjoint builds its exact Hessian from it).
     """
     s = settings or SolverSettings()
     fac = factorizer or getattr(system, "factorizer", None) or Factorizer()
@@ -74,9 +142,8 @@ def solve(system, state, settings=None, factorizer=None, label="equilibrium", re
     ev = system.evaluate(state, gradient=True)
     if not np.isfinite(ev["energy"]):
         raise ConvergenceError(f"{label}: the starting state has an undefined energy (inverted element)")
+    cg_failed = False
     for it in range(s.max_iterations + 1):
-        if refresh is not None and it > 0 and refresh(state, info.residual_N):
-            ev = system.evaluate(state, gradient=True)
         g = ev["grad"]
         r = float(np.max(np.abs(g))) if g.size else 0.0
         info.residuals.append(r)
@@ -88,51 +155,82 @@ def solve(system, state, settings=None, factorizer=None, label="equilibrium", re
             break
         t0 = time.perf_counter()
         exact = r < s.exact_below_N
-        H = system.evaluate(state, gradient=True, hessian=True, project=not exact)["hessian"]
+        H = system.hessian(ev, project=not exact)
         t1 = time.perf_counter()
+        linear = "factor"
         try:
-            F = fac.factor(H)
+            if exact and r < s.reuse_factor_below_N and fac.valid and not cg_failed:
+                # near equilibrium H changes little between iterations (and between contact
+                # re-assignment passes): CG on H with the last factor as preconditioner
+                # converges in a few back-substitutions, and factorises only if it does not
+                dx = -fac.solve_near(H, g, s.inner_rtol, s.inner_max_iterations)
+                info.factorizations += fac.factored
+                # a failed try costs more than a factorisation: once one fails in this solve
+                # (H drifting away from the factor, e.g. large strains), factorise directly
+                cg_failed = bool(fac.factored)
+                linear = "factor" if fac.factored else f"cg {fac.iterations}"
+                t2 = time.perf_counter()
+            else:
+                F = fac.factor(H)
+                info.factorizations += 1
+                t2 = time.perf_counter()
+                dx = -F(g)
         except CholmodNotPositiveDefiniteError:
             if not exact:
                 raise ConvergenceError(f"{label}: projected Hessian not positive definite "
                                        "(a DoF is unconstrained?)") from None
-            H = system.evaluate(state, gradient=True, hessian=True, project=True)["hessian"]
+            H = system.hessian(ev, project=True)
             F = fac.factor(H)
-            exact = False
-        info.factorizations += 1
-        t2 = time.perf_counter()
-        dx = -F(g)
+            info.factorizations += 1
+            exact, linear = False, "factor"
+            t2 = time.perf_counter()
+            dx = -F(g)
         t3 = time.perf_counter()
         slope = float(g @ dx)
         if slope >= 0 and exact:  # exact Hessian gave no descent: fall back to projection
-            H = system.evaluate(state, gradient=True, hessian=True, project=True)["hessian"]
+            H = system.hessian(ev, project=True)
             dx = -fac.factor(H)(g)
+            info.factorizations += 1
             slope = float(g @ dx)
+            exact = False
         alpha, E0 = 1.0, ev["energy"]
+        trials = 0
         for _ in range(s.max_halvings):
             trial = system.apply(state, alpha * dx)
-            ev_t = system.evaluate(trial, gradient=True)
+            ev_t = system.evaluate(trial, gradient=False)  # energy only
+            trials += 1
             Et = ev_t["energy"]
             if np.isfinite(Et):
                 if Et <= E0 + s.armijo * alpha * slope:
                     break
                 # near equilibrium energy differences drown in round-off: accept a step that
                 # reduces the residual while the energy is unchanged to machine precision
-                if abs(Et - E0) <= 1e-12 * max(abs(E0), 1.0) and np.max(np.abs(ev_t["grad"])) < r:
-                    break
+                if abs(Et - E0) <= 1e-12 * max(abs(E0), 1.0):
+                    ev_t = system.evaluate(trial, gradient=True)
+                    if np.max(np.abs(ev_t["grad"])) < r:
+                        break
             alpha *= 0.5
         else:
             raise ConvergenceError(f"{label}: line search failed at iteration {it} "
                                    f"(residual {r:.3g} N)")
-        state, ev = trial, ev_t
+        state = trial
         t4 = time.perf_counter()
-        info.t_assembly += t1 - t0
+        refreshed = refresh is not None and refresh(state, r)
+        if refreshed or "grad" not in ev_t:  # the accepted trial's own work is reused
+            ev = system.evaluate(state, gradient=True, prev=ev_t if "frame" in ev_t else None)
+        else:
+            ev = ev_t
+        t5 = time.perf_counter()
+        info.t_assembly += (t1 - t0) + (t5 - t4)
         info.t_factor += t2 - t1
         info.t_solve += t3 - t2
+        info.t_line_search += t4 - t3
         log.debug("newton %s it %2d  E=%.9g J  |f|=%.3e N  step=%.3g  %s  "
-                  "assembly %.3fs factor %.3fs solve %.3fs line search %.3fs",
-                  label, it, E0, r, alpha, "exact" if exact else "psd", t1 - t0, t2 - t1, t3 - t2, t4 - t3)
+                  "assembly %.3fs factor %.3fs solve %.3fs (%s) line search %.3fs (%d trials) gradient %.3fs",
+                  label, it, E0, r, alpha, "exact" if exact else "psd", t1 - t0, t2 - t1, t3 - t2, linear,
+                  t4 - t3, trials, t5 - t4)
     info.t_total = time.perf_counter() - t_start
+    info.evaluation = ev
     if len(info.residuals) > 2:
         ratios = [b / a for a, b in zip(info.residuals[:-1], info.residuals[1:]) if a > 0]
         log.debug("newton %s residual ratios: %s", label, " ".join(f"{q:.2e}" for q in ratios))

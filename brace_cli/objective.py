@@ -9,15 +9,23 @@ which is Eq. 15 with u = −v. W depends on p only through the brace points X(q,
     vᵀ ∂²W/∂x∂p = Σ_b (δg_b · ∂X_b/∂p + g_b · ∂²X_b/∂q∂p v_q),
 with g_b the point-space gradient at brace point b and δg_b its change along v
 (δg = H_e J_e v for every element touching the brace).
+
+Cost: the exact Hessian is built from the equilibrium's own evaluation (Newton's last), and
+H v = ∂L/∂x is solved by conjugate gradients preconditioned with Newton's last factorisation
+(of the Hessian one step earlier), so an adjoint gradient costs about one assembly and a few
+back-substitutions, not a new factorisation (newton.Factorizer.solve_near).
 """
 import math
 import time
 
 import numpy as np
 
+from sksparse.cholmod import CholmodNotPositiveDefiniteError
+
 from .cobb import cobb_angle, cobb_angle_fixed
 from .errors import ConvergenceError, InputError
-from .newton import SolverSettings, solve
+from .newton import Factorizer, SolverSettings, solve
+from .system import _sum_rows
 
 
 def objective_lambda(cfg):
@@ -55,9 +63,29 @@ class Evaluator:
         self.freeze_contacts = False
         self.newton_iterations = 0
         self.t_solve = 0.0
+        self.timing = dict.fromkeys(("assembly", "factor", "solve", "line_search", "newton"), 0.0)
+        self._last = None  # (state, key, evaluation) of the last equilibrium
+        self.t_predict = 0.0
+
+    # -- evaluations at a state, reused while nothing changed -------------------------------
+    def _key(self):
+        m = self.model
+        c = getattr(m, "contact", None)
+        return (m.brace_map.p.tobytes() if m.with_brace else b"", c.assign.tobytes() if c is not None else b"")
+
+    def evaluation(self, state):
+        """System.evaluate(state, gradient=True), reusing the last equilibrium's own evaluation
+        while the state, design and contact assignment are unchanged."""
+        if self._last is not None and self._last[0] is state and self._last[1] == self._key():
+            return self._last[2]
+        ev = self.model.system.evaluate(state, gradient=True)
+        self._last = (state, self._key(), ev)
+        return ev
 
     # -- forward ---------------------------------------------------------------------------
     def equilibrium(self, p=None, state=None):
+        """Equilibrium at design p (default: the current one), Newton from `state` (default:
+        the last equilibrium)."""
         if p is not None:
             self.model.set_design(p)
         t0 = time.perf_counter()
@@ -71,26 +99,79 @@ class Evaluator:
             def refresh(s, residual):
                 if residual <= self.freeze_below_N:
                     return False
-                return contact.reassign(self.model.system.Q.update(s)[0]) > 0
+                return contact.reassign(self.model.system.Q.values(s)) > 0
+        visited, Y = None, None
         for outer in range(self.max_reassign + 1):
             if contact is not None:
-                Y = self.model.system.Q.update(state)[0]
-                changed = contact.reassign(Y)
+                Y = self.model.system.Q.values(state) if Y is None else Y
+                changed = contact.reassign(Y, visited)  # no point goes back to an earlier pass's tet
                 if outer > 0 and changed == 0:
                     break
+                visited = contact.visited(visited)
             state, info = solve(self.model.system, state, self.settings, refresh=refresh)
+            Y = info.evaluation["Y"]
             iterations += info.iterations
+            for k, v in (("assembly", info.t_assembly), ("factor", info.t_factor), ("solve", info.t_solve),
+                         ("line_search", info.t_line_search), ("newton", info.t_total)):
+                self.timing[k] += v
             if contact is None:
                 break
         else:
             raise ConvergenceError(f"contact assignments still changing after {self.max_reassign} "
                                    f"re-solves ({changed} points moved to another tetrahedron)")
         info.iterations = iterations
+        self._last = (state, self._key(), info.evaluation)
         self.t_solve += time.perf_counter() - t0
         self.solves += 1
         self.newton_iterations += info.iterations
         self.state, self.info = state, info
         return state, info
+
+    def sensitivity(self, state):
+        """dx/dp (n, P) at the equilibrium `state` of the current design: H dx/dp = −∂g/∂p,
+        with the exact Hessian (one factorisation, P back-substitutions)."""
+        sysm = self.model.system
+        ev = self.evaluation(state)
+        H = ev["hessian"] if ev.get("hessian_project") is False else sysm.hessian(ev, project=False)
+        if sysm.factorizer is None:
+            sysm.factorizer = Factorizer()
+        F = sysm.factorizer.factor(H)
+        return -F(design_force_jacobian(self.model, ev))
+
+    def predictor(self, state):
+        """(state, design, dx/dp) for `predicted_start`, at the equilibrium `state` of the
+        current design; None if its exact Hessian is not positive definite."""
+        t0 = time.perf_counter()
+        try:
+            S = self.sensitivity(state)
+        except CholmodNotPositiveDefiniteError:
+            S = None
+        self.t_predict += time.perf_counter() - t0
+        return None if S is None else (state, self.model.brace_map.p.copy(), S)
+
+    def predicted_start(self, predictor, p):
+        """Start for a solve at design p: x ⊕ α (dx/dp)(p − p_x) (the Euler predictor of
+        continuation methods), α ∈ {1, ½, ¼, 0} the one of smallest residual at p.
+
+        After a step of a few millimetres from x it starts Newton at a residual of a few N
+        instead of ~10² N and saves most iterations (S1: 14 -> 3 at a 3 mm step); far from x the
+        linearisation overshoots and a shorter α, or x itself, is kept. A function of p alone."""
+        state, p_x, S = predictor
+        p = np.asarray(p, float)
+        if not np.any(p != p_x):
+            return state
+        sysm = self.model.system
+        self.model.set_design(p)
+        dx = S @ (p - p_x)
+        best, best_r = state, None
+        for alpha in (1.0, 0.5, 0.25, 0.0):
+            cand = sysm.apply(state, alpha * dx) if alpha else state
+            e = sysm.evaluate(cand, gradient=True)
+            if np.isfinite(e["energy"]):
+                r = float(np.max(np.abs(e["grad"])))
+                if best_r is None or r < best_r:
+                    best, best_r = cand, r
+        return best
 
     def metrics(self, state):
         """Cobb angle (free end vertebrae), force, energies, objective at a state."""
@@ -98,7 +179,9 @@ class Evaluator:
         t = m.trunk
         R = state.R[t.spine_bone_index]
         psi, i, j = cobb_angle(R, t.endplate_sup, t.endplate_inf)
-        ev = m.system.evaluate(state, gradient=True)
+        ev = self.evaluation(state)
+        if m.with_brace:  # total_force and pressure read the contact term's last result
+            m.contact.last = ev["evals"]["contact"].info["result"]
         terms = ev["terms"]
         W_contact = terms.get("contact", 0.0)
         out = {"cobb_rest_deg": math.degrees(self.psi0), "cobb_deg": math.degrees(psi),
@@ -128,7 +211,7 @@ class Evaluator:
         t = m.trunk
         if ends is None:
             ends = cobb_angle(state.R[t.spine_bone_index], t.endplate_sup, t.endplate_inf)[1:]
-        ev = m.system.evaluate(state, gradient=False)
+        ev = self.evaluation(state)
         Y = ev["Y"]
         psi = cobb_angle_fixed(Y[m.q_sup[ends[0]]], Y[m.q_inf[ends[1]]])[0]
         return (psi / self.psi0) ** 2 + self.lam * 2 * self.k_c * ev["terms"].get("contact", 0.0), ends
@@ -140,8 +223,9 @@ class Evaluator:
         t = m.trunk
         if ends is None:
             ends = cobb_angle(state.R[t.spine_bone_index], t.endplate_sup, t.endplate_inf)[1:]
-        ev = sysm.evaluate(state, gradient=True, hessian=True, project=False, keep=True)
-        Y, J, gy = ev["Y"], ev["J"], ev["gy"]
+        ev = self.evaluation(state)
+        Y, fr, gy = ev["Y"], ev["frame"], ev["gy"]
+        H = ev["hessian"] if ev.get("hessian_project") is False else None  # built by `sensitivity`
         # ∂L/∂y: Cobb through the two end-vertebra endplate vectors, contact through W_contact
         qs, qi = m.q_sup[ends[0]], m.q_inf[ends[1]]
         psi, dsup, dinf = cobb_angle_fixed(Y[qs], Y[qi])
@@ -151,26 +235,57 @@ class Evaluator:
         gLy[qi] += dL_dpsi * dinf
         c_ev = ev["evals"].get("contact")
         wc = self.lam * 2 * self.k_c
-        if c_ev is not None and c_ev.grad_index is not None:
-            np.add.at(gLy, c_ev.grad_index, wc * c_ev.grad)
-        gLx = sysm.to_dofs(gLy, J)
+        if c_ev is not None and c_ev.grad_index is not None and len(c_ev.grad_index):
+            gLy += _sum_rows(c_ev.grad_index, wc * c_ev.grad, len(gLy))
+        gLx = sysm.to_dofs(gLy, fr)
         L = (psi / self.psi0) ** 2 + wc * ev["terms"].get("contact", 0.0)
         if not m.with_brace:
             return L, np.zeros(0)
+        if H is None:
+            H = sysm.hessian(ev, project=False)
+        if sysm.factorizer is None:
+            sysm.factorizer = Factorizer()
         try:
-            F = sysm.factorizer.factor(ev["hessian"])
-        except Exception as exc:
+            v = sysm.factorizer.solve_near(H, gLx)
+        except CholmodNotPositiveDefiniteError as exc:
             raise ConvergenceError(f"adjoint: exact Hessian not positive definite at the equilibrium ({exc})") from None
-        v = F(gLx)
-        brace = ev["brace"]
         b = m.Q.idx_brace
         # ∂L/∂p (contact depends on p directly through the brace points)
         gcy = np.zeros_like(gy)
-        if c_ev is not None and c_ev.grad_index is not None:
-            np.add.at(gcy, c_ev.grad_index, c_ev.grad)
-        dLdp = wc * np.einsum("ni,nip->p", gcy[b], brace["dX_dp"])
+        if c_ev is not None and c_ev.grad_index is not None and len(c_ev.grad_index):
+            gcy += _sum_rows(c_ev.grad_index, c_ev.grad, len(gcy))
+        dLdp = wc * fr.brace.design_grad(gcy[b])
         mixed = design_mixed(m, ev, v)
         return L, dLdp - mixed
+
+
+def design_force_jacobian(model, ev):
+    """∂g/∂p (n, P): how the DoF-space gradient at a fixed state changes with the design, from
+    an evaluation `ev` whose Hessian has been built (contact and strap element Hessians).
+
+    Column j: the brace points move by δX = ∂X/∂p_j; the point-space gradient changes by
+    δg = H_e δX over the elements that touch the brace (contact, strap), mapped to the DoFs;
+    and the brace Jacobian itself moves: (∂²X/∂q∂p_j)ᵀ g on the brace DoFs.
+    vᵀ design_force_jacobian = design_mixed(v).
+    """
+    Q = model.Q
+    fr, gy = ev["frame"], ev["gy"]
+    b = Q.idx_brace
+    dX = fr.brace.design_jacobian()                        # (nb,3,P)
+    P = dX.shape[2]
+    dY = np.zeros((Q.n, 3, P))
+    dY[b] = dX
+    dg = np.zeros((Q.n, 3, P))
+    for name in ("contact", "strap"):
+        e = ev["evals"].get(name)
+        if e is None or e.info.get("H_e") is None or len(e.info["Qe"]) == 0:
+            continue
+        Qe, He = e.info["Qe"], e.info["H_e"]
+        d = He @ dY[Qe].reshape(len(Qe), -1, P)            # (ne,3k,P)
+        dg += _sum_rows(Qe.ravel(), d.reshape(-1, 3, P), Q.n)
+    M = np.stack([model.system.to_dofs(dg[:, :, j], fr) for j in range(P)], axis=1)
+    M[:7] += fr.brace.design_mixed_matrix(gy[b])
+    return M
 
 
 def design_mixed(model, ev, v):
@@ -180,9 +295,8 @@ def design_mixed(model, ev, v):
     the brace (contact, strap): W depends on p only through the brace points X_b.
     """
     Q = model.Q
-    J, gy, brace = ev["J"], ev["gy"], ev["brace"]
-    keep = Q.dofs >= 0
-    dy = np.where(keep[:, None, :], J * v[np.where(keep, Q.dofs, 0)][:, None, :], 0.0).sum(axis=2)
+    fr, gy = ev["frame"], ev["gy"]
+    dy = model.system.tangent(v, fr)                       # J v
     dg = np.zeros_like(gy)
     for name in ("contact", "strap"):
         e = ev["evals"].get(name)
@@ -190,7 +304,6 @@ def design_mixed(model, ev, v):
             continue
         Qe, He = e.info["Qe"], e.info["H_e"]
         dge = np.einsum("eij,ej->ei", He, dy[Qe].reshape(len(Qe), -1)).reshape(len(Qe), -1, 3)
-        np.add.at(dg, Qe, dge)
+        dg += _sum_rows(Qe.ravel(), dge.reshape(-1, 3), len(dg))
     b = Q.idx_brace
-    return np.einsum("ni,nip->p", dg[b], brace["dX_dp"]) + \
-        np.einsum("ni,nimp,m->p", gy[b], brace["d2X_dqdp"], v[:7])
+    return fr.brace.design_grad(dg[b]) + fr.brace.design_mixed(gy[b], v[:7])

@@ -9,6 +9,8 @@ import time
 import numpy as np
 from scipy.optimize import minimize
 
+from .errors import ConvergenceError
+
 log = logging.getLogger("brace.optimize")
 
 HISTORY_COLUMNS = ("objective", "cobb_deg", "force_N", "gradient_norm", "seconds", "evaluations")
@@ -23,9 +25,33 @@ class DesignProblem:
         self.evaluations = 0
         self.cache = {}
         self.last = None
+        self.anchor = None      # equilibrium of the first design: the start of every solve
+        self.anchor_predictor = None
+        self.predict = True     # start from the anchor's first-order prediction at p
+        self.rejected = 0       # trial designs whose equilibrium did not converge
+        self.max_rejected = 8
+        self.L_max = -np.inf
 
     def _solve(self, p):
-        state, info = self.ev.equilibrium(p)
+        # Every design is solved from the same anchor, the equilibrium of the first design:
+        # the contact energy has many shallow local minima (piecewise-affine distance field),
+        # so a warm start from the previous trial lands in a different one and L would depend
+        # on the path taken (on S2, 0.7 % in L at one design from three starts), which stalls
+        # the line search. From a fixed start L(p) is a function again.
+        # Newton starts from the anchor's first-order prediction at p (objective.Evaluator.
+        # predicted_start: dx/dp at the anchor, computed once), still a function of p alone.
+        contact = getattr(self.ev.model, "contact", None)
+        start = self.anchor
+        if self.anchor is not None:
+            if contact is not None:
+                contact.assign[:] = self.anchor_assign  # the contact assignment is state too
+            if self.anchor_predictor is not None:
+                start = self.ev.predicted_start(self.anchor_predictor, p)
+        state, info = self.ev.equilibrium(p, state=start)
+        if self.anchor is None:
+            self.anchor = state
+            self.anchor_assign = contact.assign.copy() if contact is not None else None
+            self.anchor_predictor = self.ev.predictor(state) if self.predict else None
         return state
 
     def value_and_grad(self, p):
@@ -34,7 +60,11 @@ class DesignProblem:
         if key in self.cache:
             return self.cache[key]
         self.evaluations += 1
-        state = self._solve(p)
+        log.debug("evaluation %d at p = %s", self.evaluations, np.array2string(p, precision=5))
+        try:
+            state = self._solve(p)
+        except ConvergenceError as exc:
+            return self._reject(p, exc)
         base_state = state
         metrics = self.ev.metrics(state)
         ends = metrics["_ends"]
@@ -44,8 +74,22 @@ class DesignProblem:
             L, _ = self.ev.objective(state, ends)
             g = self.fd_gradient(p, L, ends, base_state)
         self.last = (p.copy(), state, metrics, L, g)
+        self.L_max = max(self.L_max, L)
         self.cache = {key: (L, g)}
         return L, g
+
+    def _reject(self, p, exc):
+        """A trial design without an equilibrium (e.g. a line-search step to a corner of the
+        box that squeezes the trunk hard) is reported to L-BFGS-B as worse than every design
+        seen, with the slope of the last good one, so its line search backtracks toward it."""
+        self.rejected += 1
+        if self.last is None or self.rejected > self.max_rejected:
+            raise exc
+        log.warning("no equilibrium at trial design %s (%s): step rejected",
+                    np.array2string(p, precision=4), exc)
+        self.ev.model.set_design(self.last[0])
+        self.ev.state = self.last[1]
+        return self.L_max + 1.0, self.last[4]
 
     def fd_gradient(self, p, L0, ends, base_state):
         """Eq. 11: one extra equilibrium per parameter (two for central differences)."""
@@ -74,6 +118,18 @@ def optimize(evaluator, p0, bounds, method="adjoint", options=None, fd_eps=1e-4,
     history = []
     t0 = time.perf_counter()
 
+    # L-BFGS-B works on u = (p - p0) / scale, one tenth of each bound's width, so that its first
+    # step (unit length along -g) moves ~10% of the box rather than to a corner, and the scale
+    # (dimensionless) and shift (metres) parameters are comparable.
+    p0 = np.asarray(p0, float)
+    bounds = np.asarray(bounds, float)
+    scale = 0.1 * (bounds[:, 1] - bounds[:, 0])
+    to_p = lambda u: p0 + scale * np.asarray(u, float)  # noqa: E731
+
+    def fun(u):
+        L, g = prob.value_and_grad(to_p(u))
+        return L, g * scale
+
     def record(p):
         L, g = prob.value_and_grad(p)
         _, state, m, _, _ = prob.last
@@ -83,14 +139,17 @@ def optimize(evaluator, p0, bounds, method="adjoint", options=None, fd_eps=1e-4,
         if on_step:
             on_step(len(history) - 1, row)
 
-    record(np.asarray(p0, float))
-    res = minimize(prob.value_and_grad, np.asarray(p0, float), jac=True, method="L-BFGS-B",
-                   bounds=[tuple(b) for b in bounds], callback=lambda xk: record(xk),
+    record(p0)
+    ubounds = [tuple(b) for b in (bounds - p0[:, None]) / scale[:, None]]
+    res = minimize(fun, np.zeros_like(p0), jac=True, method="L-BFGS-B",
+                   bounds=ubounds, callback=lambda uk: record(to_p(uk)),
                    options={"maxiter": int(opt.get("max_iterations", 40)),
                             "maxfun": int(opt.get("max_evaluations", 80)),
                             "gtol": float(opt.get("gtol", 1e-5)), "ftol": float(opt.get("ftol", 1e-7))})
     # final equilibrium at the optimum (warm)
-    L, g = prob.value_and_grad(res.x)
-    return {"p": res.x, "history": np.array(history), "message": str(res.message),
+    p = np.clip(to_p(res.x), bounds[:, 0], bounds[:, 1])
+    L, g = prob.value_and_grad(p)
+    return {"p": p, "history": np.array(history), "message": str(res.message),
             "converged": bool(res.success), "steps": int(res.nit), "evaluations": prob.evaluations,
-            "wall_s": time.perf_counter() - t0, "last": prob.last, "solves": evaluator.solves}
+            "wall_s": time.perf_counter() - t0, "last": prob.last, "solves": evaluator.solves,
+            "rejected": prob.rejected}

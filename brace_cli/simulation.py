@@ -17,34 +17,49 @@ def model_from_file(f, cfg, design=None):
     trunk.material = {"model": cfg["tissue"]["model"], "mu_Pa": mu, "lambda_Pa": lam,
                       "young_Pa": cfg["tissue"]["young_Pa"], "poisson": cfg["tissue"]["poisson"]}
     brace = read_brace(f) if ("brace" in f and "brace" in cfg["scene"]["components"]) else None
-    if brace is not None and design is not None:
+    if design is not None:
+        if brace is None:
+            raise InputError("--design", "", f"expected a stage file with a brace, {f.filename} has none "
+                             "(run init-brace first, and keep `brace` in scene.components)")
         check_design(design, brace, f.filename)
     model = Model(trunk, cfg, brace=brace, design=design)
     model.source = f.filename  # for messages that must name the file
     return model
 
 
+def design_names(n):
+    """Names of the n = 2K design parameters: s1..sK, e1..eK."""
+    k = n // 2
+    return [f"s{i + 1}" for i in range(k)] + [f"e{i + 1}" for i in range(n - k)]
+
+
 def parse_design(text, source="--design"):
-    """'s1,s2,s3,e1,e2,e3' -> array; finite numbers only."""
-    try:
-        p = np.array([float(v) for v in text.split(",")])
-    except ValueError:
-        raise InputError(source, "", f"expected comma-separated numbers, got {text!r}") from None
-    if not np.all(np.isfinite(p)):
-        raise InputError(source, "", f"expected finite numbers, got {text!r}")
-    return p
+    """'s1,s2,s3,e1,e2,e3' -> array; finite numbers only (e in metres)."""
+    parts = text.split(",")
+    names = design_names(len(parts))
+    values = []
+    for k, v in enumerate(parts):
+        try:
+            values.append(float(v))
+        except ValueError:
+            raise InputError(source, f"p[{k}] ({names[k]})",
+                             f"expected a number (s1,..,sK,e1,..,eK; e in metres), got {v.strip()!r}") from None
+        if not np.isfinite(values[-1]):
+            raise InputError(source, f"p[{k}] ({names[k]})", f"expected a finite number, got {v.strip()!r}")
+    return np.array(values)
 
 
 def check_design(p, brace, source):
     b = brace["design_bounds"]
     if len(p) != len(b):
         raise InputError("--design", "", f"expected {len(b)} values (s1..sK, e1..eK), got {len(p)}")
-    if np.any(b[:, 0] > b[:, 1]):
-        raise InputError(source, "/brace/design_bounds", "lower bound above upper bound")
+    names = design_names(len(b))
     out = (p < b[:, 0] - 1e-12) | (p > b[:, 1] + 1e-12)
     if out.any():
         k = int(np.flatnonzero(out)[0])
-        raise InputError("--design", f"p[{k}]", f"value {p[k]:g} outside its bounds [{b[k, 0]:g}, {b[k, 1]:g}]")
+        unit = " m" if names[k].startswith("e") else ""
+        raise InputError("--design", f"p[{k}] ({names[k]})",
+                         f"expected a value within its bounds [{b[k, 0]:g}, {b[k, 1]:g}]{unit}, got {p[k]:g}")
 
 
 def write_state(f, model, state, metrics, pressure=None, design=None, gradient=None):

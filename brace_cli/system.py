@@ -2,13 +2,25 @@
 
 Energy terms see only "quantities": world 3-vectors such as tissue node positions, points
 and directions carried by bones, and points of the brace. Each quantity q has a Jacobian
-J_q = ∂y_q/∂x (3 x at most 7 DoFs) and a second derivative that enters the Hessian as the
-"geometric" term g_q · ∂²y_q/∂x². The assembler maps, for every element of every term,
+J_q = ∂y_q/∂x and a second derivative that enters the Hessian as the "geometric" term
+g_q · ∂²y_q/∂x². The Hessian is
 
-    H_x += J_eᵀ H_e J_e          (element Hessian in quantity space -> DoF space)
+    H_x = Σ_e J_eᵀ H_e J_e + geometric terms,
 
-and scatters the entries into one CSC matrix whose sparsity pattern is fixed when the system
-is built (so CHOLMOD's symbolic analysis is done once). The solver knows nothing of anatomy.
+assembled in two steps (Assembler):
+
+1. the 3×3 blocks of every element Hessian are summed per *quantity pair* (qa, qb) (a fixed
+   list, found when the system is built), so a block shared by many elements is mapped once;
+2. each quantity pair is mapped to its DoF block with the Jacobians, which are never formed
+   as matrices: a free node has J = I, a bone-carried vector/point J = [δ I, −[w]×]
+   (δ = 1 for points, 0 for directions), so J_aᵀ B J_b = [[δaδb B, −δa B S_b], [δb S_a B,
+   −S_a B S_b]] with S = [w]×. Pairs that involve a brace point (3×7 Jacobian) are gathered
+   into the brace's dense rows: 7×3 blocks J_bᵀ H_bn per other quantity n, then mapped.
+
+All entries are scattered into one CSC matrix whose sparsity pattern is fixed when the system
+is built (so CHOLMOD's symbolic analysis is done once): the target positions of every block
+are precomputed, and one `np.bincount` per Hessian sums them. The solver knows nothing of
+anatomy.
 """
 from dataclasses import dataclass, field
 
@@ -73,8 +85,27 @@ class Layout:
         return state
 
 
+@dataclass
+class Frame:
+    """Quantity values at one state, and what their (never formed) Jacobians need.
+
+    Y (n,3) values; w (nb,3) world offsets R r of the bone-carried quantities (Quantities.idx_bone
+    order); brace: the brace map evaluated at q (model.BraceFrame) or None.
+    """
+    Y: np.ndarray
+    w: np.ndarray
+    brace: object = None
+    _skew: np.ndarray = None
+
+    def skew(self):
+        """[w]× of the bone-carried quantities (cached: needed by every bone block)."""
+        if self._skew is None:
+            self._skew = skew(self.w)
+        return self._skew
+
+
 class Quantities:
-    """Registry of quantities; `update` evaluates values and Jacobians for a state."""
+    """Registry of quantities; `update` evaluates their values for a state (a Frame)."""
 
     def __init__(self, layout):
         self.layout = layout
@@ -107,64 +138,67 @@ class Quantities:
         return self._add(kind, bone, local, np.full(len(bone), -1), vector)
 
     def add_brace(self, brace_map):
-        """Brace points: `brace_map` evaluates X(q, p) and its derivatives (see model.BraceMap)."""
+        """Brace points: `brace_map.frame(q)` evaluates X(q, p) and its derivatives (model.BraceMap)."""
         n = brace_map.n_points
         self.brace = brace_map
         self.brace_index = self._add(np.full(n, BRACE), np.full(n, -1), np.zeros((n, 3)), np.full(n, -1))
         return self.brace_index
 
     def finalize(self):
-        self.kind = np.concatenate(self._kind) if self._kind else np.zeros(0, int)
-        self.bone = np.concatenate(self._bone) if self._bone else np.zeros(0, int)
-        self.local = np.concatenate(self._local) if self._local else np.zeros((0, 3))
-        self.node = np.concatenate(self._node) if self._node else np.zeros(0, int)
-        self.vector = np.concatenate(self._vec) if self._vec else np.zeros(0, bool)
+        cat = lambda parts, empty: np.concatenate(parts) if parts else empty  # noqa: E731
+        self.kind = cat(self._kind, np.zeros(0, int))
+        self.bone = cat(self._bone, np.zeros(0, int))
+        self.local = cat(self._local, np.zeros((0, 3)))
+        self.node = cat(self._node, np.zeros(0, int))
+        self.vector = cat(self._vec, np.zeros(0, bool))
         self.n = len(self.kind)
         L = self.layout
-        dofs = np.full((self.n, WIDTH), -1)
         k = self.kind
         free = k == FREE
-        dofs[free, :3] = L.node_dof[self.node[free]][:, None] + np.arange(3)
         onbone = (k == POINT) | (k == VECTOR)
+        dofs = np.full((self.n, WIDTH), -1)
+        dofs[free, :3] = L.node_dof[self.node[free]][:, None] + np.arange(3)
         dofs[onbone, :6] = L.bone_dof[self.bone[onbone]][:, None] + np.arange(6)
         dofs[k == BRACE, :] = np.arange(WIDTH)
-        self.dofs = dofs
+        self.dofs = dofs  # DoFs each quantity depends on (-1 padded)
         self.idx_free = np.flatnonzero(free)
         self.idx_point = np.flatnonzero(k == POINT)
         self.idx_vector = np.flatnonzero(k == VECTOR)
         self.idx_bone = np.flatnonzero(onbone)
         self.idx_brace = np.flatnonzero(k == BRACE)
+        self.idx_nodes = np.flatnonzero(self.node >= 0)
         self.idx_const_node = np.flatnonzero((k == CONST) & (self.node >= 0))
         self.idx_const_bone = np.flatnonzero((k == CONST) & (self.node < 0))
+        # structured Jacobians: position of each quantity in its kind's list, bone slots, δ
+        self.slot = np.full(self.n, -1)
+        for idx in (self.idx_free, self.idx_bone, self.idx_brace):
+            self.slot[idx] = np.arange(len(idx))
+        self.free_dofs = dofs[self.idx_free, :3]                        # (nf,3)
+        self.bone_dofs = dofs[self.idx_bone, :6]                        # (nb,6)
+        self.bone_slot = np.searchsorted(np.flatnonzero(L.bone_free), self.bone[self.idx_bone])
+        self.bone_delta = (k[self.idx_bone] == POINT).astype(float)     # 1 points, 0 directions
 
-    def update(self, state, want_brace_second=False):
-        """Values Y (n,3), padded Jacobians J (n,3,WIDTH), world offsets w of bone quantities."""
+    def update(self, state):
+        """Frame: values Y (n,3), world offsets of bone quantities, the brace frame."""
         Y = np.zeros((self.n, 3))
-        J = np.zeros((self.n, 3, WIDTH))
-        w = np.zeros((self.n, 3))
-        nodes = self.node >= 0
-        Y[nodes] = state.x[self.node[nodes]]
-        i = self.idx_free
-        J[i, :, :3] = np.eye(3)
+        Y[self.idx_nodes] = state.x[self.node[self.idx_nodes]]
         cb = self.idx_const_bone
         if len(cb):  # carried by fixed bones: no DoFs, evaluated at the bone pose
             Rl = np.einsum("nij,nj->ni", state.R[self.bone[cb]], self.local[cb])
             Y[cb] = np.where(self.vector[cb][:, None], Rl, state.t[self.bone[cb]] + Rl)
         i = self.idx_bone
+        w = np.zeros((len(i), 3))
         if len(i):
-            wi = np.einsum("nij,nj->ni", state.R[self.bone[i]], self.local[i])
-            w[i] = wi
-            pts = self.kind[i] == POINT
-            Y[i] = wi + np.where(pts[:, None], state.t[self.bone[i]], 0.0)
-            J[i, :, :3] = np.where(pts[:, None, None], np.eye(3), 0.0)
-            J[i, :, 3:6] = -skew(wi)
+            w = np.einsum("nij,nj->ni", state.R[self.bone[i]], self.local[i])
+            Y[i] = w + self.bone_delta[:, None] * state.t[self.bone[i]]
         brace = None
-        i = self.idx_brace
-        if len(i):
-            brace = self.brace.evaluate(state.q, second=want_brace_second)
-            Y[i] = brace["X"]
-            J[i] = brace["dX_dq"]
-        return Y, J, w, brace
+        if len(self.idx_brace):
+            brace = self.brace.frame(state.q)
+            Y[self.idx_brace] = brace.X
+        return Frame(Y, w, brace)
+
+    def values(self, state):
+        return self.update(state).Y
 
 
 class Pattern:
@@ -176,9 +210,7 @@ class Pattern:
         self.keys = keys
         self.nnz = len(keys)
         cols_s, rows_s = keys // n, keys % n
-        indptr = np.zeros(n + 1, np.int64)
-        np.add.at(indptr, cols_s + 1, 1)
-        self.indptr = np.cumsum(indptr)
+        self.indptr = np.concatenate([[0], np.cumsum(np.bincount(cols_s, minlength=n))]).astype(np.int64)
         self.indices = rows_s.astype(np.int32)
         self.trash = self.nnz  # scatter target for padded (-1) slots
 
@@ -200,29 +232,259 @@ class Pattern:
 
 @dataclass
 class TermEval:
-    """What a term returns: energy, quantity-space gradient, element Hessians."""
+    """What a term returns: energy, quantity-space gradient, element Hessians.
+
+    hess: [(Q (ne,k), H, key)] with H (ne,3k,3k) symmetric matrices or `Blocks`; key a static
+    name (the elements never change), or ("tets", t): the non-brace slots are, in order, the
+    nodes of tissue tets t (their pairs are the tissue term's), or None (pairs looked up).
+    Every element has distinct quantities. `dof`: (indices, gradient, Hessian) of a term
+    written directly in DoF space.
+    """
     energy: float
     grad_index: np.ndarray = None          # (m,) quantity indices
     grad: np.ndarray = None                # (m,3)
-    hess: list = field(default_factory=list)  # [(Q (ne,k), H (ne,3k,3k), cache_key or None)]
+    hess: list = field(default_factory=list)
     info: dict = field(default_factory=dict)
+    dof: tuple = None
 
 
 def project_psd(H):
     """Batched projection of symmetric matrices onto the PSD cone (negative eigenvalues -> 0)."""
     w, V = np.linalg.eigh(0.5 * (H + np.swapaxes(H, -1, -2)))
-    return np.einsum("...ij,...j,...kj->...ik", V, np.maximum(w, 0.0), V)
+    return (V * np.maximum(w, 0.0)[..., None, :]) @ np.swapaxes(V, -1, -2)
 
 
-def element_to_dofs(Q, H, J):
-    """J_eᵀ H_e J_e for elements with quantity indices Q (ne,k): returns (ne, k*W, k*W)."""
-    ne, k = Q.shape
-    W = J.shape[2]
-    Je = J[Q]                                   # (ne,k,3,W)
-    H5 = H.reshape(ne, k, 3, k, 3)
-    T = np.einsum("eaibj,ebjn->eaibn", H5, Je, optimize=True)
-    out = np.einsum("eaim,eaibn->eambn", Je, T, optimize=True)
-    return out.reshape(ne, k * W, k * W)
+def _sum_rows(index, values, n):
+    """out[i] = Σ_{index[r] == i} values[r] for values (m, ...) -> (n, ...), via bincount."""
+    m = len(index)
+    flat = values.reshape(m, -1)
+    d = flat.shape[1]
+    keys = (np.asarray(index, np.int64)[:, None] * d + np.arange(d)).ravel()
+    return np.bincount(keys, flat.ravel(), minlength=n * d).reshape((n,) + values.shape[1:])
+
+
+def _bone_left(B, S, d):
+    """J_aᵀ B (m,6,c) for bone quantities a (J = [δ I, −S]) and blocks B (m,3,c)."""
+    return np.concatenate([d[:, None, None] * B, S @ B], axis=1)
+
+
+def _bone_right(B, S, d):
+    """B J_b (m,r,6) for bone quantities b and blocks B (m,r,3)."""
+    return np.concatenate([d[:, None, None] * B, -(B @ S)], axis=2)
+
+
+@dataclass
+class Blocks:
+    """Symmetric element Hessians given by their 3×3 blocks H_ab for slot pairs a ≤ b
+    (H_ba = H_abᵀ): values (ne,P,3,3) for the pairs (a[p], b[p]), or component-major
+    (3,3,ne,P) if `component_major`. Half the work of full matrices."""
+    values: np.ndarray
+    a: np.ndarray
+    b: np.ndarray
+    component_major: bool = False
+
+
+class _Plan:
+    """How one set of elements Q (ne,k) is accumulated.
+
+    slots: the non-brace slots; pa, pb: the slot pairs (a ≤ b, indices into slots) whose blocks
+    are summed; flat (ne,P,3,3) int64: index into the pair data (pair * 9 + 3i + k, or 3k + i
+    when the element's quantity order is the reverse of the pair's; the trash index for pairs
+    with a constant quantity); bslots: brace slots.
+    """
+
+    def __init__(self, slots, bslots, pa, pb, flat):
+        self.slots, self.bslots, self.pa, self.pb, self.flat = slots, bslots, pa, pb, flat
+        self.flat_cm = None  # flat in component-major order (Blocks.component_major), when needed
+
+
+class Assembler:
+    """Static structure of the Hessian: quantity pairs, their DoF blocks, CSC target positions.
+
+    Pairs are unordered (qa ≤ qb): the pair data holds the (qa, qb) block B, and (qb, qa) is Bᵀ,
+    so every symmetric element contributes only its upper blocks.
+    """
+
+    def __init__(self, system):
+        self.S = system
+        Q, L = system.Q, system.layout
+        n, nq = L.n, Q.n
+        self.nq = nq
+        # -- quantity pairs of the static elements (brace and constant quantities excluded) ----
+        keys = []
+        for term in system.terms:
+            for E in term.static_elements():
+                E = np.asarray(E, np.int64)
+                ok = (Q.kind[E] != BRACE) & (Q.kind[E] != CONST)
+                a = np.where(ok, E, -1)
+                ia, ib = np.triu_indices(a.shape[1])
+                qa, qb = a[:, ia].ravel(), a[:, ib].ravel()
+                keep = (qa >= 0) & (qb >= 0)
+                keys.append(np.minimum(qa, qb)[keep] * nq + np.maximum(qa, qb)[keep])
+        self.pair_keys = np.unique(np.concatenate(keys)) if keys else np.zeros(0, np.int64)
+        qa, qb = self.pair_keys // nq, self.pair_keys % nq
+        self.npairs = len(self.pair_keys)
+        self.trash = 9 * self.npairs
+        ka, kb = Q.kind[qa] == FREE, Q.kind[qb] == FREE
+        groups = {"ff": ka & kb, "bf": ~ka & kb, "fb": ka & ~kb, "bb": ~ka & ~kb}
+        self.groups = {g: np.flatnonzero(m) for g, m in groups.items()}
+        self.offdiag = {g: np.flatnonzero(qa[i] != qb[i]) for g, i in self.groups.items()}
+        self.qa, self.qb = qa, qb
+        # -- DoF blocks, in the order `finish` produces the values ----------------------------
+        # (rows (m,r), cols (m,c), mirrored) per segment: values M (m,r,c) in row-major order go
+        # to (rows, cols), or to (cols, rows) — i.e. Mᵀ — if mirrored (no transposed copies)
+        blocks = []
+        dof = {"f": lambda q: Q.dofs[q, :3], "b": lambda q: Q.dofs[q, :6]}
+        for g, i in self.groups.items():
+            ra, cb = dof[g[0]](qa[i]), dof[g[1]](qb[i])
+            o = self.offdiag[g]
+            blocks += [(ra, cb, False), (ra[o], cb[o], True)]  # the block and, off the diagonal, Bᵀ
+        nb = L.n_brace
+        self.nb = nb
+        if nb:  # brace rows: 7 x 3 per free quantity, 7 x 6 per bone quantity, and their mirror
+            bd = np.broadcast_to(np.arange(nb), (len(Q.idx_free), nb))
+            blocks += [(bd, Q.free_dofs, False), (bd, Q.free_dofs, True)]
+            bd = np.broadcast_to(np.arange(nb), (len(Q.idx_bone), nb))
+            blocks += [(bd, Q.bone_dofs, False), (bd, Q.bone_dofs, True)]
+        # geometric θθ block of each free bone, and the brace's own 7 x 7 block
+        b = L.bone_dof[L.bone_free]
+        th = b[:, None] + 3 + np.arange(3)
+        blocks.append((th, th, False))
+        if nb:
+            blocks.append((np.arange(nb)[None], np.arange(nb)[None], False))
+        # -- the pattern: every block above, each bone's 6 x 6 block, the diagonal ------------
+        rows, cols = [np.arange(n)], [np.arange(n)]
+        entries = [(np.repeat(r, c.shape[1], axis=1), np.tile(c, (1, r.shape[1])))[::-1 if mirrored else 1]
+                   for r, c, mirrored in blocks]
+        for r, c in entries:
+            rows.append(r.ravel())
+            cols.append(c.ravel())
+        blk = b[:, None] + np.arange(6)
+        rows.append(np.repeat(blk, 6, axis=1).ravel())
+        cols.append(np.tile(blk, (1, 6)).ravel())
+        if nb:  # brace DoFs couple to everything they may touch: dense rows and columns
+            rows += [np.repeat(np.arange(nb), n), np.tile(np.arange(n), nb)]
+            cols += [np.tile(np.arange(n), nb), np.repeat(np.arange(nb), n)]
+        self.pattern = Pattern(n, np.concatenate(rows), np.concatenate(cols))
+        P = self.pattern
+        self.targets = np.concatenate([P.locate(r, c).ravel() for r, c in entries])
+        self.plans = {}
+
+    # -- plans: element slots -> pair data ----------------------------------------------------
+    def _flat(self, qa, qb):
+        """Pair-data indices (…,3,3) of the blocks (qa, qb) (any shape); trash for constants."""
+        Q = self.S.Q
+        lo, hi = np.minimum(qa, qb), np.maximum(qa, qb)
+        keys = lo.astype(np.int64) * self.nq + hi
+        const = (Q.kind[qa] == CONST) | (Q.kind[qb] == CONST)
+        pos = np.minimum(np.searchsorted(self.pair_keys, keys), max(self.npairs - 1, 0))
+        found = (self.pair_keys[pos] == keys) if self.npairs else np.zeros(keys.shape, bool)
+        if not np.all(found | const):
+            raise RuntimeError("element pair outside the fixed sparsity pattern (assembly bug)")
+        ik = 3 * np.arange(3)[:, None] + np.arange(3)          # 3i + k
+        rev = (qa > qb)[..., None, None]                       # block stored transposed
+        flat = pos[..., None, None] * 9 + np.where(rev, ik.T, ik)
+        return np.where(const[..., None, None], self.trash, flat)
+
+    def plan(self, Q, key, pairs=None, component_major=False):
+        """Plan for elements Q (ne,k); `pairs` = (a, b) slot pairs of Blocks input (else all a ≤ b);
+        `component_major`: also the indices in that order (Blocks.component_major)."""
+        if isinstance(key, str) and key in self.plans:
+            return self.plans[key]
+        isb = self.S.Q.kind[Q] == BRACE
+        bslots = np.flatnonzero(np.all(isb, axis=0))
+        slots = np.setdiff1d(np.arange(Q.shape[1]), bslots)
+        if np.any(isb[:, slots]):
+            raise RuntimeError("a brace quantity shares an element slot with other quantities")
+        pa, pb = pairs if pairs is not None else np.triu_indices(len(slots))
+        tissue = self.plans.get("tissue")
+        if isinstance(key, tuple) and key[0] == "tets" and tissue is not None \
+                and np.array_equal(pa, tissue.pa) and np.array_equal(pb, tissue.pb):
+            flat = tissue.flat[key[1]]  # the non-brace slots are these tissue tets' nodes, in order
+        else:
+            Qs = Q[:, slots]
+            flat = self._flat(Qs[:, pa], Qs[:, pb])
+        plan = _Plan(slots, bslots, pa, pb, flat)
+        if component_major:
+            plan.flat_cm = np.ascontiguousarray(np.moveaxis(flat, (2, 3), (0, 1))).ravel()
+        if isinstance(key, str):
+            self.plans[key] = plan
+        return plan
+
+    # -- assembly ---------------------------------------------------------------------------
+    def start(self):
+        return {"pairs": [], "rq": [], "brace": np.zeros((self.nb, self.nb))}
+
+    def add(self, acc, Q, H, key, frame):
+        """Accumulate element Hessians of elements Q (ne,k): H (ne,3k,3k) or Blocks."""
+        ne, k = Q.shape
+        if isinstance(H, Blocks):
+            plan = self.plan(Q, key, (H.a, H.b))
+            if len(plan.bslots):
+                raise RuntimeError("Blocks input is for elements without brace points")
+            if H.component_major:
+                if plan.flat_cm is None:  # the same indices, in the values' order
+                    plan.flat_cm = np.ascontiguousarray(np.moveaxis(plan.flat, (2, 3), (0, 1))).ravel()
+                acc["pairs"].append((plan.flat_cm, H.values.ravel()))
+            else:
+                acc["pairs"].append((plan.flat.ravel(), H.values.ravel()))
+            return
+        plan = self.plan(Q, key)
+        H5 = H.reshape(ne, k, 3, k, 3)
+        s = plan.slots
+        if len(s):  # upper blocks between the non-brace slots
+            Hs = H5[:, s][:, :, :, s].transpose(0, 1, 3, 2, 4)[:, plan.pa, plan.pb]
+            acc["pairs"].append((plan.flat.ravel(), Hs.ravel()))
+        if len(plan.bslots) == 0:
+            return
+        Qb = self.S.Q.slot[Q[:, plan.bslots]]                       # brace point indices
+        Jb = frame.brace.jacobian(Qb.ravel()).reshape(ne, len(plan.bslots), 3, -1)   # (ne,nbs,3,7)
+        for ia, a in enumerate(plan.bslots):
+            JaT = np.swapaxes(Jb[:, ia], 1, 2)                      # (ne,7,3)
+            for ib, b in enumerate(plan.bslots):   # brace-brace: Σ J_aᵀ H_ab J_b
+                acc["brace"] += (JaT @ (H5[:, a, :, b, :] @ Jb[:, ib])).sum(axis=0)
+            if len(s):                             # brace-other: J_aᵀ H_an per quantity n (7x3)
+                R = JaT[:, None] @ H5[:, a][:, :, s].transpose(0, 2, 1, 3)   # (ne,ns,7,3)
+                acc["rq"].append((Q[:, s].ravel(), R.reshape(-1, self.nb, 3)))
+
+    def add_dof(self, acc, idx, H):
+        """A Hessian written directly on brace DoFs (W_reg)."""
+        idx = np.asarray(idx)
+        if np.any(idx >= self.nb):
+            raise RuntimeError("DoF-space Hessian terms are supported on the brace DoFs only")
+        acc["brace"][np.ix_(idx, idx)] += H
+
+    def finish(self, acc, frame, bone_geo, brace_geo):
+        """CSC Hessian from the accumulated pair data, brace rows and geometric blocks."""
+        Q = self.S.Q
+        size = 9 * self.npairs + 1
+        pdata = np.zeros(size)
+        for flat, vals in acc["pairs"]:
+            pdata += np.bincount(flat, vals, minlength=size)
+        Pq = pdata[:-1].reshape(self.npairs, 3, 3)
+        S, delta = frame.skew(), Q.bone_delta
+        vals = []
+        for g, i in self.groups.items():
+            M = Pq[i]
+            if g[0] == "b":
+                sa = Q.slot[self.qa[i]]
+                M = _bone_left(M, S[sa], delta[sa])
+            if g[1] == "b":
+                sb = Q.slot[self.qb[i]]
+                M = _bone_right(M, S[sb], delta[sb])
+            vals += [M.ravel(), M[self.offdiag[g]].ravel()]
+        if self.nb:
+            Rq = np.zeros((Q.n, self.nb, 3))
+            for idx, R in acc["rq"]:
+                Rq += _sum_rows(idx, R, Q.n)
+            Rf = Rq[Q.idx_free].ravel()                                  # (nf,7,3)
+            Rb = _bone_right(Rq[Q.idx_bone], S, delta).ravel()          # (nb,7,6)
+            vals += [Rf, Rf, Rb, Rb]  # rows, and the mirrored columns
+        vals.append(bone_geo.ravel())
+        if self.nb:
+            vals.append((acc["brace"] + brace_geo).ravel())
+        data = np.bincount(self.targets, np.concatenate(vals), minlength=self.pattern.nnz + 1)
+        return self.pattern.matrix(data)
 
 
 class System:
@@ -234,153 +496,122 @@ class System:
         self.terms = terms
         self.node_bone = node_bone
         self.node_local = node_local
-        self._targets = {}
-        self._build_pattern()
-
-    # -- pattern ---------------------------------------------------------------------------
-    def _element_dofs(self, Q):
-        D = self.Q.dofs[Q]                              # (ne,k,W)
-        return D.reshape(len(Q), -1)
-
-    def _build_pattern(self):
-        n = self.layout.n
-        rows, cols = [np.arange(n)], [np.arange(n)]
-        for term in self.terms:
-            for Q in term.static_elements():
-                D = self._element_dofs(Q)
-                r = np.repeat(D, D.shape[1], axis=1).ravel()
-                c = np.tile(D, (1, D.shape[1])).ravel()
-                keep = (r >= 0) & (c >= 0)
-                rows.append(r[keep])
-                cols.append(c[keep])
-        nb = self.layout.n_brace
-        if nb:  # brace DoFs couple to everything they may touch: dense rows and columns
-            allx = np.arange(n)
-            for m in range(nb):
-                rows += [np.full(n, m), allx]
-                cols += [allx, np.full(n, m)]
-        # geometric blocks of bones (θθ) are inside each bone's own 6x6 block:
-        b = self.layout.bone_dof[self.layout.bone_free]
-        blk = b[:, None] + np.arange(6)
-        rows.append(np.repeat(blk, 6, axis=1).ravel())
-        cols.append(np.tile(blk, (1, 6)).ravel())
-        self.pattern = Pattern(n, np.concatenate(rows), np.concatenate(cols))
-        P = self.pattern
-        self._bone_geo_targets = P.locate((b[:, None, None] + 3 + np.arange(3)[None, :, None]).repeat(3, 2),
-                                          (b[:, None, None] + 3 + np.arange(3)[None, None, :]).repeat(3, 1))
-        bd = np.arange(nb)
-        self._brace_targets = P.locate(np.repeat(bd, nb), np.tile(bd, nb)).reshape(nb, nb) if nb else None
-
-    def plan(self, Q, key):
-        """How elements Q are scattered (cached per static key).
-
-        Elements whose quantities are all free tissue nodes need no Jacobian (J = I): their
-        3k x 3k matrices go straight into the pattern. The others are mapped with J_e, padded
-        to W = 6 DoFs per quantity (bones), or 7 if a brace point is involved.
-        """
-        if key is not None and key in self._targets:
-            return self._targets[key]
-        kinds = self.Q.kind[Q]
-        free = np.all(kinds == FREE, axis=1)
-        W = 7 if np.any(kinds == BRACE) else 6
-        fi, mi = np.flatnonzero(free), np.flatnonzero(~free)
-        plan = {"free": fi, "mixed": mi, "W": W}
-        if len(fi):
-            D = self.Q.dofs[Q[fi]][:, :, :3].reshape(len(fi), -1)
-            k3 = D.shape[1]
-            plan["free_targets"] = self.pattern.locate(np.repeat(D, k3, axis=1), np.tile(D, (1, k3)))
-        if len(mi):
-            D = self.Q.dofs[Q[mi]][:, :, :W].reshape(len(mi), -1)
-            kW = D.shape[1]
-            plan["mixed_targets"] = self.pattern.locate(np.repeat(D, kW, axis=1), np.tile(D, (1, kW)))
-        if key is not None:
-            self._targets[key] = plan
-        return plan
+        self.assembler = Assembler(self)
+        self.pattern = self.assembler.pattern
+        self.factorizer = None
+        for term in terms:  # static scatter plans now, not in the first Newton iteration
+            if hasattr(term, "prepare"):
+                term.prepare(self.assembler)
 
     # -- evaluation ------------------------------------------------------------------------
-    def evaluate(self, state, gradient=True, hessian=False, project=True, keep=False):
+    def evaluate(self, state, gradient=True, hessian=False, project=True, keep=False, prev=None):
         """Energy (inf if a term is undefined), gradient g_x, Hessian (CSC) when asked.
 
-        keep=True also returns the quantity-space pieces needed by the adjoint.
+        The returned dict keeps what `hessian(ev, project)` needs to build the Hessian later
+        from this evaluation without recomputing it (the Newton solver decides projected or
+        exact only once it has seen the residual). `keep` is accepted for compatibility: the
+        quantity-space pieces (evals, frame, gy) are always returned. `prev`: an energy-only
+        evaluation of the same state (a line-search trial), whose work terms may reuse.
         """
-        Y, J, w, brace = self.Q.update(state, want_brace_second=hessian)
+        if prev is not None and prev["state"] is not state:
+            raise ValueError("prev must be an evaluation of the same state")
+        fr = self.Q.update(state) if prev is None else prev["frame"]
         evals = {}
         total = 0.0
         for term in self.terms:
-            ev = term.evaluate(Y, state, gradient=gradient or hessian, hessian=hessian, project=project)
+            if prev is not None and getattr(term, "reuses", False):
+                ev = term.evaluate(fr.Y, state, gradient or hessian, False, project, prev=prev["evals"][term.name])
+            else:
+                ev = term.evaluate(fr.Y, state, gradient=gradient or hessian, hessian=False, project=project)
             evals[term.name] = ev
             total += ev.energy
-        out = {"energy": total, "terms": {k: v.energy for k, v in evals.items()}, "Y": Y, "J": J}
+        out = {"energy": total, "terms": {k: v.energy for k, v in evals.items()}, "Y": fr.Y,
+               "frame": fr, "state": state, "evals": evals}
         if not np.isfinite(total) or not (gradient or hessian):
             return out
         gy = np.zeros((self.Q.n, 3))
         for ev in evals.values():
-            if ev.grad_index is not None:
-                np.add.at(gy, ev.grad_index, ev.grad)
-        gx = self._to_dofs(gy, J)
+            if ev.grad_index is not None and len(ev.grad_index):
+                if ev.info.get("unique_index"):
+                    gy[ev.grad_index] += ev.grad
+                else:
+                    gy += _sum_rows(ev.grad_index, ev.grad, self.Q.n)
+        gx = self.to_dofs(gy, fr)
         for ev in evals.values():  # terms written directly in DoF space (the brace's W_reg)
-            if getattr(ev, "dof", None) is not None:
+            if ev.dof is not None:
                 gx[ev.dof[0]] += ev.dof[1]
-        out["grad"] = gx
-        out["gy"] = gy
-        if keep:
-            out["evals"], out["brace"], out["w"] = evals, brace, w
+        out["grad"], out["gy"] = gx, gy
         if hessian:
-            out["hessian"] = self._hessian(evals, J, w, gy, brace, project)
+            out["hessian"] = self.hessian(out, project)
         return out
 
-    def _to_dofs(self, gy, J):
-        gx_q = np.einsum("qim,qi->qm", J, gy)
-        D = self.Q.dofs
-        keep = D >= 0
-        return np.bincount(D[keep], weights=gx_q[keep], minlength=self.layout.n)
+    def hessian(self, ev, project=True):
+        """Hessian (CSC) at the state of evaluation `ev` (from `evaluate(..., gradient=True)`).
 
-    def to_dofs(self, gy, J):
-        return self._to_dofs(gy, J)
-
-    def _hessian(self, evals, J, w, gy, brace, project):
-        """Σ J_eᵀ H_e J_e + geometric terms. With `project`, every block (element Hessians not
+        Σ J_eᵀ H_e J_e + geometric terms. With `project`, every block (element Hessians not
         already projected by their term, and the geometric blocks) is made PSD, so the Newton
-        matrix is positive definite and the step a descent direction."""
-        P = self.pattern
-        targets, values = [], []
-        for ev in evals.values():
-            for Q, H, key in ev.hess:
+        matrix is positive definite and the step a descent direction. The element Hessians
+        are stored on the term evaluations (`hess`, contact/strap `info["H_e"]`).
+        """
+        A = self.assembler
+        fr, gy, state = ev["frame"], ev["gy"], ev["state"]
+        acc = A.start()
+        for term in self.terms:
+            tev = ev["evals"][term.name]
+            tev.hess = term.hessian(tev, fr.Y, state, project)
+            for Q, H, key in tev.hess:
                 if len(Q) == 0:
                     continue
-                if project and not ev.info.get("projected"):
+                if project and not tev.info.get("projected"):
                     H = project_psd(H)
-                plan = self.plan(Q, key)
-                if len(plan["free"]):
-                    targets.append(plan["free_targets"].ravel())
-                    values.append(H[plan["free"]].ravel())
-                if len(plan["mixed"]):
-                    mi = plan["mixed"]
-                    targets.append(plan["mixed_targets"].ravel())
-                    values.append(element_to_dofs(Q[mi], H[mi], J[:, :, :plan["W"]]).ravel())
-            if getattr(ev, "dof", None) is not None and ev.dof[2] is not None:
-                idx = ev.dof[0]
-                targets.append(self.pattern.locate(np.repeat(idx, len(idx)), np.tile(idx, len(idx))))
-                values.append((project_psd(ev.dof[2]) if project else np.asarray(ev.dof[2])).ravel())
+                A.add(acc, Q, H, key, fr)
+            if tev.dof is not None and tev.dof[2] is not None:
+                A.add_dof(acc, tev.dof[0], project_psd(tev.dof[2]) if project else np.asarray(tev.dof[2]))
         # geometric terms: bones (θθ block) and the brace (7x7)
         i = self.Q.idx_bone
+        nfb = int(self.layout.bone_free.sum())
+        Gb = np.zeros((nfb, 3, 3))
         if len(i):
-            G = geometric_block(w[i], gy[i])
-            bone_slot = np.searchsorted(np.flatnonzero(self.layout.bone_free), self.Q.bone[i])
-            Gb = np.zeros((self.layout.bone_free.sum(), 3, 3))
-            np.add.at(Gb, bone_slot, G)
+            Gb = _sum_rows(self.Q.bone_slot, geometric_block(fr.w, gy[i]), nfb)
             if project:
                 Gb = project_psd(Gb)
-            targets.append(self._bone_geo_targets.ravel())
-            values.append(Gb.ravel())
-        if brace is not None:
-            Gq = np.einsum("ni,nimk->mk", gy[self.Q.idx_brace], brace["d2X_dq2"])
+        Gq = None
+        if fr.brace is not None:
+            Gq = fr.brace.geometric(gy[self.Q.idx_brace])
             if project:
                 Gq = project_psd(Gq)
-            targets.append(self._brace_targets.ravel())
-            values.append(Gq.ravel())
-        data = np.bincount(np.concatenate(targets), weights=np.concatenate(values), minlength=P.nnz + 1)
-        return P.matrix(data)
+        H = A.finish(acc, fr, Gb, Gq)
+        ev["hessian"], ev["hessian_project"] = H, bool(project)
+        return H
+
+    def to_dofs(self, gy, fr):
+        """g_x = Σ_q J_qᵀ g_q: free nodes copy, bones sum force and torque w × g, brace via its map."""
+        Q = self.Q
+        gx = np.zeros(self.layout.n)
+        gx[Q.free_dofs.ravel()] = gy[Q.idx_free].ravel()
+        i = Q.idx_bone
+        if len(i):
+            g = gy[i]
+            ft = np.concatenate([Q.bone_delta[:, None] * g, np.cross(fr.w, g)], axis=1)   # (nb,6)
+            nfb = int(self.layout.bone_free.sum())
+            b = self.layout.bone_dof[self.layout.bone_free]
+            gx[(b[:, None] + np.arange(6)).ravel()] += _sum_rows(Q.bone_slot, ft, nfb).ravel()
+        if fr.brace is not None:
+            gx[:self.layout.n_brace] += fr.brace.grad(gy[Q.idx_brace])
+        return gx
+
+    def tangent(self, v, fr):
+        """dy = J v (n,3): how every quantity moves along the DoF direction v."""
+        Q = self.Q
+        dy = np.zeros((Q.n, 3))
+        dy[Q.idx_free] = v[Q.free_dofs]
+        i = Q.idx_bone
+        if len(i):
+            vb = v[Q.bone_dofs]
+            dy[i] = Q.bone_delta[:, None] * vb[:, :3] + np.cross(vb[:, 3:], fr.w)
+        if fr.brace is not None:
+            dy[Q.idx_brace] = fr.brace.apply(v[:self.layout.n_brace])
+        return dy
 
     # -- helpers for states ----------------------------------------------------------------
     def apply(self, state, dx):

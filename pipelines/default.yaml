@@ -112,10 +112,10 @@ objective:
   reference_area_m2: 0.02
 
 optimizer:
-  max_iterations: 40           # L-BFGS-B iterations
-  max_evaluations: 80
-  gtol: 1.0e-5
-  ftol: 1.0e-7
+  max_iterations: 30           # L-BFGS-B iterations
+  max_evaluations: 60
+  gtol: 1.0e-5                 # projected gradient, in the scaled variables (optimization.py)
+  ftol: 1.0e-4                 # relative decrease of L: the noise floor of L (docs/objective.md)
 
 gradient:
   fd_eps: 1.0e-4               # finite-difference step in design units (scale, m)

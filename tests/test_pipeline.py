@@ -24,12 +24,9 @@ def brace(*args):
 
 
 @pytest.fixture(scope="module")
-def work(tmp_path_factory):
-    d = tmp_path_factory.mktemp("S1")
-    brace("-q", "mesh", ROOT / "subjects/S1.yaml", "-o", d / "mesh.h5", *COARSE)
-    brace("-q", "init-brace", d / "mesh.h5", "-o", d / "brace.h5")
-    brace("-q", "simulate", d / "brace.h5", "-o", d / "sim.h5", "--gradient")
-    return d
+def work(coarse_s1):
+    """mesh.h5, brace.h5, sim.h5 (--gradient) of a coarse S1 (conftest.py, shared)."""
+    return coarse_s1
 
 
 def metrics(path):
@@ -128,13 +125,60 @@ def test_hdf5_doc_matches_files(work):
     assert not missing, missing
 
 
+# Attributes that are wall-clock times, different on every run by nature (DESIGN.md 7):
+# the root `wall_s`, every attribute of /timing, and `content_sha256`, the integrity digest
+# over all datasets *and* attributes (stagefile.content_digest), which therefore covers them.
+TIMING_ATTRS = {("/", "wall_s"), ("/", "content_sha256")}
+TIMING_GROUPS = {"/timing"}
+
+
+def _objects(f):
+    objs = {"/": f}
+    f.visititems(lambda n, o: objs.__setitem__("/" + n, o))
+    return objs
+
+
+def assert_identical_stage_files(path_a, path_b):
+    """Same objects; every dataset bitwise equal (dtype, shape, bytes); every attribute equal
+    except the timing ones above."""
+    with h5py.File(path_a) as a, h5py.File(path_b) as b:
+        oa, ob = _objects(a), _objects(b)
+        assert sorted(oa) == sorted(ob)
+        n_data = 0
+        for name, obj in oa.items():
+            other = ob[name]
+            if isinstance(obj, h5py.Dataset):
+                x, y = np.asarray(obj[()]), np.asarray(other[()])
+                assert x.dtype == y.dtype and x.shape == y.shape, name
+                if x.dtype.kind == "O":
+                    assert x.tolist() == y.tolist(), name
+                else:
+                    assert x.tobytes() == y.tobytes(), name
+                n_data += 1
+            if name in TIMING_GROUPS:
+                continue
+            keys = {k for k in obj.attrs if (name, k) not in TIMING_ATTRS}
+            assert keys == {k for k in other.attrs if (name, k) not in TIMING_ATTRS}, name
+            for k in keys:
+                assert np.asarray(obj.attrs[k]).tobytes() == np.asarray(other.attrs[k]).tobytes(), (name, k)
+    assert n_data > 20
+    return n_data
+
+
 def test_mesh_is_deterministic(work, tmp_path):
     brace("-q", "mesh", ROOT / "subjects/S1.yaml", "-o", tmp_path / "again.h5", *COARSE)
-    with h5py.File(work / "mesh.h5") as a, h5py.File(tmp_path / "again.h5") as b:
-        names = []
-        a.visititems(lambda n, o: names.append(n) if isinstance(o, h5py.Dataset) else None)
-        for n in names:
-            assert np.array_equal(a[n][()], b[n][()]), n
+    assert_identical_stage_files(work / "mesh.h5", tmp_path / "again.h5")
+
+
+def test_init_brace_and_simulate_are_deterministic(work, tmp_path):
+    """The same input file run twice gives identical datasets: init-brace, and simulate with
+    the adjoint gradient (Newton, CHOLMOD and the contact assignment are all deterministic)."""
+    brace("-q", "init-brace", work / "mesh.h5", "-o", tmp_path / "brace.h5")
+    assert_identical_stage_files(work / "brace.h5", tmp_path / "brace.h5")
+    brace("-q", "simulate", work / "brace.h5", "-o", tmp_path / "sim.h5", "--gradient")
+    n = assert_identical_stage_files(work / "sim.h5", tmp_path / "sim.h5")
+    with h5py.File(tmp_path / "sim.h5") as f:
+        assert "state/gradient" in f and "state/tissue/nodes" in f and n >= 30
 
 
 def test_design_derivative_of_forces_taylor(work):

@@ -5,7 +5,7 @@ import sys
 import click
 import numpy as np
 
-from .common import resolve_config, stage_options
+from .common import resolve_config, stage_options, stored_config
 
 log = logging.getLogger("brace.gradcheck")
 
@@ -23,11 +23,11 @@ def command(input_file, design, eps, tolerance, pipeline, overrides):
     from ..simulation import model_from_file, parse_design
     from ..stagefile import open_stage
 
+    p = parse_design(design) if design is not None else None
     with open_stage(input_file, ("brace", "sim", "opt")) as f:
-        cfg = resolve_config(pipeline, overrides, f.attrs["config_yaml"])
+        cfg = resolve_config(pipeline, overrides, *stored_config(f))
         if not any(o.startswith("solver.tolerance_N") for o in overrides):
             cfg["solver"]["tolerance_N"] = 1e-8  # derivatives need a converged equilibrium
-        p = parse_design(design) if design else None
         model = model_from_file(f, cfg, design=p)
     ev = Evaluator(model)
     p = model.brace_map.p.copy()

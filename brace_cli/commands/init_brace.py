@@ -5,7 +5,7 @@ import click
 import numpy as np
 
 from ..errors import ConfigError
-from .common import config_text, output_option, resolve_config, stage_options
+from .common import check_output, config_text, output_option, resolve_config, stage_options, stored_config
 
 log = logging.getLogger("brace.init")
 
@@ -26,8 +26,15 @@ def make_brace(trunk, cfg):
         if d[key] not in names:
             raise ConfigError("pipeline", f"design.{key}", f"expected a vertebra T1..L5, got {d[key]!r}")
     curve = trunk.subject.get("curve")
-    if curve is None:
-        raise ConfigError("subject", "curve", "a main curve is needed to place the design heights")
+    if curve is None:  # user data without a curve: the one measured on the rest spine
+        from ..cobb import main_curve
+        idx = trunk.spine_bone_index
+        curve = main_curve(trunk.rest_rotation[idx], trunk.endplate_sup, trunk.endplate_inf,
+                           trunk.rest_translation[idx], names)
+        if curve["apex"] is None:
+            raise ConfigError("subject", "curve", f"the measured curve {curve['upper_end']}-{curve['lower_end']} "
+                              "has no apex between its end vertebrae; give curve: in the subject file "
+                              "to place the design heights")
     y_lo, y_hi = bg.clamp_brace_range(trunk.skin_vertices, yv[names.index(d["brace_bottom"])],
                                       yv[names.index(d["brace_top"])], bcfg)
     # three-point principle: the apex, and the end vertebrae below and above it
@@ -35,10 +42,11 @@ def make_brace(trunk, cfg):
     if K < 3:
         raise ConfigError("pipeline", "design.n_heights", f"expected at least 3, got {K}")
     y_low_end, y_apex, y_up_end = (yv[names.index(curve[k])] for k in ("lower_end", "apex", "upper_end"))
-    base = np.array([y_low_end, y_apex, y_up_end])
-    if K > 3:  # more heights: spread evenly between the end vertebrae, keeping the apex
-        lower = np.linspace(y_low_end, y_apex, (K + 1) // 2 + 1)[:-1]
-        upper = np.linspace(y_apex, y_up_end, K - len(lower))
+    base = bg.clamp_design_heights([y_low_end, y_apex, y_up_end], y_lo, y_hi, bcfg)
+    if K > 3:  # more heights: spread evenly between the (clamped) end levels, keeping the
+        # apex; spreading before clamping would pile the heights beyond the brace rim 1 mm apart
+        lower = np.linspace(base[0], base[1], (K + 1) // 2 + 1)[:-1]
+        upper = np.linspace(base[1], base[2], K - len(lower))
         base = np.concatenate([lower, upper])
     heights = bg.clamp_design_heights(base, y_lo, y_hi, bcfg)
     center_x = 0.0  # the central sacral vertical line: origin at the centre of S1 (DESIGN 3.2)
@@ -62,8 +70,9 @@ def command(mesh_file, output, pipeline, overrides):
     from ..trunk import read_trunk
     from ..bracefile import write_brace
 
+    check_output(output, mesh_file)
     with open_stage(mesh_file, ("mesh",)) as f:
-        cfg = resolve_config(pipeline, overrides, f.attrs["config_yaml"])
+        cfg = resolve_config(pipeline, overrides, *stored_config(f))
         trunk = read_trunk(f)
         geo, phi, bcfg, yr = make_brace(trunk, cfg)
         log.info("%s: brace %d triangles, %d quadrature points, heights %s m",

@@ -6,7 +6,7 @@ import click
 import numpy as np
 
 from ..errors import ConfigError, InputError
-from .common import config_text, output_option, resolve_config, stage_options
+from .common import check_output, config_text, output_option, resolve_config, stage_options
 
 log = logging.getLogger("brace.mesh")
 
@@ -25,10 +25,17 @@ def build_trunk(subject, subject_yaml, cfg, source="subject"):
         acfg = anat.anatomy_config(cfg["anatomy"] or {})
     except KeyError as exc:
         raise ConfigError("pipeline", f"anatomy.{exc.args[0]}", "unknown key") from None
-    try:
-        a = anat.build_anatomy(subject, acfg)
-    except ValueError as exc:
-        raise InputError(source, "curve", str(exc)) from None
+    geometry = None
+    if subject.get("geometry"):  # user data: the template morphed onto the scan and landmarks
+        from ..morph import build_user_anatomy
+        from ..userdata import load_geometry
+        geometry = load_geometry(subject, source)
+        a = build_user_anatomy(subject, acfg, geometry, source)
+    else:
+        try:
+            a = anat.build_anatomy(subject, acfg)
+        except ValueError as exc:
+            raise InputError(source, "curve", str(exc)) from None
     timing["anatomy_s"] = time.perf_counter() - t0
     comps = cfg["scene"]["components"]
     try:
@@ -53,7 +60,21 @@ def build_trunk(subject, subject_yaml, cfg, source="subject"):
     R = trunk.rest_rotation[trunk.spine_bone_index]
     angle, i, j = cobb_angle(R, trunk.endplate_sup, trunk.endplate_inf)
     trunk.cobb_rest = (float(np.degrees(angle)), anat.VERTEBRAE[i], anat.VERTEBRAE[j])
+    trunk.geometry = None if geometry is None else geometry_provenance(geometry, a)
     return trunk, timing
+
+
+def geometry_provenance(geometry, anatomy):
+    """Attributes of /subject/geometry: the user files and what the fit did (docs/user-data.md)."""
+    import yaml
+    info = anatomy.info
+    return {"skin": geometry.skin.path, "skin_sha256": geometry.skin_sha256,
+            "landmarks": geometry.landmarks.path, "landmarks_sha256": geometry.landmarks_sha256,
+            "units": geometry.units, "skin_repairs": "; ".join(geometry.skin.repairs),
+            "template_yaml": yaml.safe_dump(info["template"], sort_keys=False),
+            "max_bone_displacement_m": info["max_bone_displacement_m"],
+            "n_points_pulled_inside": info["n_points_pulled_inside"], "max_pull_m": info["max_pull_m"],
+            "n_points_dropped": info["n_dropped_skin_clearance_user"] + info["n_dropped_bone_overlap_user"]}
 
 
 @click.command("mesh")
@@ -62,11 +83,14 @@ def build_trunk(subject, subject_yaml, cfg, source="subject"):
 @click.option("--vtu", type=click.Path(dir_okay=False), default=None, help="Also write the mesh for ParaView.")
 @stage_options
 def command(subject_file, output, vtu, pipeline, overrides):
-    """Synthetic anatomy and soft-tissue tetrahedral mesh of one subject."""
+    """Anatomy (synthetic, or fitted to the subject's `geometry:` files) and tissue tet mesh."""
     from ..stagefile import stage_writer
     from ..subject import load_subject
     from ..trunk import write_trunk
 
+    check_output(output, subject_file)
+    if vtu:
+        check_output(vtu, subject_file)
     cfg = resolve_config(pipeline, overrides)
     subject, text = load_subject(subject_file)
     trunk, timing = build_trunk(subject, text, cfg, source=subject_file)
@@ -75,6 +99,10 @@ def command(subject_file, output, vtu, pipeline, overrides):
              len(trunk.skin_faces), *trunk.cobb_rest)
     with stage_writer(output, "mesh", config_text(cfg), subject_file) as f:
         write_trunk(f, trunk)
+        if trunk.geometry:
+            g = f["subject"].create_group("geometry")
+            for k, v in trunk.geometry.items():
+                g.attrs[k] = v
         m = f.create_group("metrics")
         m.attrs["cobb_rest_deg"], m.attrs["cobb_upper_end"], m.attrs["cobb_lower_end"] = trunk.cobb_rest
         tg = f.create_group("timing")

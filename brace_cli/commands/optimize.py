@@ -5,7 +5,7 @@ import sys
 import click
 import numpy as np
 
-from .common import config_text, output_option, resolve_config, stage_options
+from .common import check_output, config_text, output_option, resolve_config, stage_options, stored_config
 
 log = logging.getLogger("brace.optimize")
 
@@ -22,8 +22,9 @@ def command(input_file, output, method, pipeline, overrides):
     from ..simulation import model_from_file, write_state
     from ..stagefile import copy_forward, open_stage, stage_writer, write_strings
 
+    check_output(output, input_file)
     with open_stage(input_file, ("brace", "sim", "opt")) as f:
-        cfg = resolve_config(pipeline, overrides, f.attrs["config_yaml"])
+        cfg = resolve_config(pipeline, overrides, *stored_config(f))
         model = model_from_file(f, cfg)
         if not model.with_brace:
             from ..errors import ConfigError

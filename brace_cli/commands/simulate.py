@@ -3,7 +3,7 @@ import logging
 
 import click
 
-from .common import config_text, output_option, resolve_config, stage_options
+from .common import check_output, config_text, output_option, resolve_config, stage_options, stored_config
 
 log = logging.getLogger("brace.simulate")
 
@@ -23,11 +23,12 @@ def command(input_file, output, design, with_gradient, loads, pipeline, override
     from ..simulation import model_from_file, parse_design, write_state
     from ..stagefile import copy_forward, open_stage, stage_writer
 
+    check_output(output, input_file)
+    p = parse_design(design) if design is not None else None
     with open_stage(input_file, ("mesh", "brace", "sim", "opt")) as f:
-        cfg = resolve_config(pipeline, overrides, f.attrs["config_yaml"])
+        cfg = resolve_config(pipeline, overrides, *stored_config(f))
         if loads:
             cfg["scene"]["loads"] = list(cfg["scene"]["loads"] or []) + [_parse_load(s) for s in loads]
-        p = parse_design(design) if design else None
         t0 = time.perf_counter()
         model = model_from_file(f, cfg, design=p)
         ev = Evaluator(model, cobb_rest_deg=None)

@@ -42,8 +42,6 @@ Tests: ``tests/test_contact.py``; notes and timing: ``docs/contact.md``.
 
 from __future__ import annotations
 
-import itertools
-
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -244,63 +242,59 @@ def _bary(G, x0, q):
     return np.concatenate([1.0 - beta.sum(axis=1, keepdims=True), beta], axis=1)
 
 
-def _grid_pairs(X, q):
-    """Candidate (point, tet) pairs from a uniform grid of the tets' bounding boxes.
+def _grid_pairs(lo, hi, q, slack):
+    """Candidate (point, tet) pairs whose tet's axis-aligned box, grown by `slack`, holds the point.
 
-    Exact broad phase: a tet is paired with every point whose grid cell its axis-aligned
-    box overlaps, so no containing tet is missed; the cell size is the median box extent,
-    so a point meets a few tens of tets. Fully vectorised (no Python loop per point).
+    Exact broad phase: a uniform grid (cell = median box extent) hashes the *points* into a
+    dense cell -> points table; each tet enumerates the cells its box overlaps and meets the
+    points in them; the pairs are then filtered by the box itself. Hashing the few query points
+    (not the many tets) avoids sorting per call; fully vectorised (no loop per point or tet).
     """
-    lo, hi = X.min(axis=1), X.max(axis=1)
+    lo, hi = lo - slack, hi + slack
     ext = hi - lo
-    h = max(float(np.median(ext.max(axis=1))), 1e-12)
-    origin = lo.min(axis=0) - 1e-9 * h
-    ilo = np.floor((lo - origin) / h).astype(np.int64)
-    ihi = np.floor((hi - origin) / h).astype(np.int64)
-    dims = ihi.max(axis=0) + 1
-    n = ihi - ilo + 1                                              # cells per axis per tet
-    cnt = n.prod(axis=1)
-    tet = np.repeat(np.arange(len(X)), cnt)
-    k = np.arange(cnt.sum()) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-    nx, ny = n[tet, 0], n[tet, 1]
-    cx = ilo[tet, 0] + k % nx
-    cy = ilo[tet, 1] + (k // nx) % ny
-    cz = ilo[tet, 2] + k // (nx * ny)
-    key = (cx * dims[1] + cy) * dims[2] + cz
-    order = np.argsort(key, kind="stable")
-    key, tet = key[order], tet[order]
+    h = max(float(np.median(np.maximum(np.maximum(ext[:, 0], ext[:, 1]), ext[:, 2]))), 1e-12)
+    origin = np.minimum(lo.min(axis=0), q.min(axis=0)) - h
+    dims = np.floor((np.maximum(hi.max(axis=0), q.max(axis=0)) - origin) / h).astype(np.int64) + 2
     pc = np.floor((q - origin) / h).astype(np.int64)
-    inside = np.all((pc >= 0) & (pc < dims), axis=1)
-    pts = np.flatnonzero(inside)
-    pkey = (pc[pts, 0] * dims[1] + pc[pts, 1]) * dims[2] + pc[pts, 2]
-    start = np.searchsorted(key, pkey, side="left")
-    stop = np.searchsorted(key, pkey, side="right")
-    m = stop - start
-    pr = np.repeat(pts, m)
-    tj = tet[np.repeat(start, m) + np.arange(m.sum()) - np.repeat(np.cumsum(m) - m, m)]
-    return pr, tj
+    pkey = (pc[:, 0] * dims[1] + pc[:, 1]) * dims[2] + pc[:, 2]
+    count = np.bincount(pkey, minlength=int(dims[0] * dims[1] * dims[2]))
+    first = np.cumsum(count) - count
+    porder = np.argsort(pkey, kind="stable")                          # points grouped by cell
+    ilo = np.floor((lo - origin) / h).astype(np.int64)
+    n = np.floor((hi - origin) / h).astype(np.int64) - ilo + 1        # cells per axis per tet
+    cnt = n[:, 0] * n[:, 1] * n[:, 2]
+    tet = np.repeat(np.arange(len(lo)), cnt)
+    k = np.arange(len(tet)) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+    nx, ny = n[tet, 0], n[tet, 1]
+    key = ((ilo[tet, 0] + k % nx) * dims[1] + ilo[tet, 1] + (k // nx) % ny) * dims[2] \
+        + ilo[tet, 2] + k // (nx * ny)
+    m = count[key]
+    hit = np.flatnonzero(m)
+    m, tet, start = m[hit], tet[hit], first[key[hit]]
+    tj = np.repeat(tet, m)
+    pr = porder[np.repeat(start - (np.cumsum(m) - m), m) + np.arange(len(tj))]
+    qp, l, u = q[pr], lo[tj], hi[tj]
+    inside = (qp[:, 0] >= l[:, 0]) & (qp[:, 0] <= u[:, 0]) & (qp[:, 1] >= l[:, 1]) & (qp[:, 1] <= u[:, 1]) \
+        & (qp[:, 2] >= l[:, 2]) & (qp[:, 2] <= u[:, 2])
+    return pr[inside], tj[inside]
 
 
 class TetLocator:
     """Point location in the deformed candidate tets (broad + narrow phase).
 
     Built once from ``tets (m,4)`` and ``candidate_tets`` (global tet indices; None = all).
-    ``locate`` rebuilds a cKDTree of the deformed candidate centroids (cheap, O(m log m)),
-    then per query point:
+    ``locate``:
 
-    * broad phase: neighbours are searched only within ``R`` = max distance from a candidate
-      centroid to its own nodes (any point inside tet t satisfies ``|q - c_t| ≤ R_t ≤ R``);
-      a point with no centroid within R cannot be inside and is skipped (−1);
-    * narrow phase: the k0 nearest centroids first (k0 = 8 finds points inside); then, only
-      for the points not found whose k0-th neighbour is still within R, every centroid
-      within R (ball query). A pair is
-      tested only if ``|q - c_t| ≤ r_t`` (tet t's own bounding radius), then by the vectorised
-      barycentric test ``min_a b_a ≥ -tol``. Exact: every candidate whose bounding sphere
-      holds q is tested, so a point inside a candidate is always found.
-    * choice: among the containing tets of the first stage that has any, the one with
-      the largest ``min_a b_a`` (most interior), ties to the smallest global tet index —
-      deterministic, and it matters only for points on shared faces/edges/nodes (within
-      ``tol``), where φ is continuous anyway.
+    * broad phase (``_grid_pairs``): a uniform grid over the query points, met by the
+      axis-aligned boxes of the deformed candidate tets (grown by a round-off slack), then the
+      boxes themselves: every tet whose box holds the point, and only those, is a candidate
+      (a tet containing q has q in its box, so no containing tet is missed);
+    * narrow phase: the vectorised barycentric test ``min_a b_a ≥ -tol`` on those pairs;
+    * choice: among the containing tets, the one with the largest ``min_a b_a`` (most
+      interior), ties to the smallest global tet index — deterministic, and it matters only for
+      points on shared faces/edges/nodes (within ``tol``), where φ is continuous anyway.
+
+    ``k0`` is accepted for compatibility (an older k-nearest-centroid broad phase).
     """
 
     def __init__(self, tets, candidate_tets=None, *, k0=8, tol=1e-9):
@@ -308,6 +302,7 @@ class TetLocator:
         if candidate_tets is None:
             candidate_tets = np.arange(len(self.tets))
         self.candidates = np.unique(np.asarray(candidate_tets, dtype=np.int64))
+        self.cand_nodes = self.tets[self.candidates]
         self.k0 = int(k0)
         self.tol = float(tol)
 
@@ -319,28 +314,34 @@ class TetLocator:
         bary = np.zeros((nq, 4))
         if nq == 0 or mc == 0:
             return tet_index, bary
-
-        X = np.asarray(x_nodes, dtype=float)[self.tets[self.candidates]]   # (mc,4,3)
-        cent = 0.25 * (X[:, 0] + X[:, 1] + X[:, 2] + X[:, 3])
-        # Bounding radius of each deformed tet about its centroid, with round-off slack so
-        # that a containing tet is never pruned.
-        d2 = np.einsum("mai,mai->ma", X - cent[:, None, :], X - cent[:, None, :])
-        rad = np.sqrt(np.maximum(np.maximum(d2[:, 0], d2[:, 1]), np.maximum(d2[:, 2], d2[:, 3])))
-        rad = rad * (1 + 1e-9) + 1e-15
-        R = float(rad.max())
+        x_nodes = np.asarray(x_nodes, dtype=float)
+        c = [x_nodes[self.cand_nodes[:, a]] for a in range(4)]          # 4 x (mc,3)
+        lo = np.minimum(np.minimum(c[0], c[1]), np.minimum(c[2], c[3]))
+        hi = np.maximum(np.maximum(c[0], c[1]), np.maximum(c[2], c[3]))
+        # min_a b_a ≥ −tol admits points up to ~tol × (tet size) outside the tet
+        ext = hi - lo
+        slack = (2 * self.tol * np.maximum(np.maximum(ext[:, 0], ext[:, 1]), ext[:, 2]) + 1e-15)[:, None]
+        qlo, qhi = q.min(axis=0), q.max(axis=0)                        # tets away from all points
+        near = np.flatnonzero(np.all((hi + slack >= qlo) & (lo - slack <= qhi), axis=1))
+        if len(near) == 0:
+            return tet_index, bary
+        pr, tj = _grid_pairs(lo[near], hi[near], q, slack[near])
+        if len(pr) == 0:
+            return tet_index, bary
+        ut, inv = np.unique(near[tj], return_inverse=True)
+        X = x_nodes[self.cand_nodes[ut]]                                # only tets met by points
         G, _ = barycentric_gradients(X)
-        # b_j = ∇b_j·q + off_j (j = 1..3): an affine map per tet, precomputed once per call.
-        A = G[:, 1:]                                           # (mc,3,3)
+        A = G[:, 1:]                                                    # b_j = ∇b_j·q + off_j
         off = -np.einsum("mji,mi->mj", A, X[:, 0])
-        pr, tj = _grid_pairs(X, q)
-        self._test_pairs(q, pr, tj, A, off, tet_index, bary)
+        self._test_pairs(q, pr, inv, A, off, tet_index, bary, ut)
         return tet_index, bary
 
-    def _test_pairs(self, q, pr, tj, A, off, tet_index, bary):
-        """Barycentric test of pairs (point pr, candidate tj); write the choice per point.
+    def _test_pairs(self, q, pr, tj, A, off, tet_index, bary, local=None):
+        """Barycentric test of pairs (point pr, tet tj of A/off); write the choice per point.
 
         Per point: largest ``min_a b_a`` among containing pairs, ties to the smallest global
-        tet index. Returns a (nq,) bool mask of the points found in these pairs.
+        tet index. ``local`` maps tj to candidate positions (None: tj are positions).
+        Returns a (nq,) bool mask of the points found in these pairs.
         """
         beta = np.einsum("pji,pi->pj", A[tj], q[pr]) + off[tj]
         b = np.concatenate([1.0 - beta.sum(axis=1, keepdims=True), beta], axis=1)
@@ -348,7 +349,7 @@ class TetLocator:
             minb = np.minimum(np.minimum(b[:, 0], b[:, 1]), np.minimum(b[:, 2], b[:, 3]))
             inside = minb >= -self.tol                            # NaN (degenerate) → False
         pr, tj, b, minb = pr[inside], tj[inside], b[inside], minb[inside]
-        gi = self.candidates[tj]
+        gi = self.candidates[tj if local is None else local[tj]]
         order = np.lexsort((gi, -minb, pr))
         if order.size:
             order = order[np.r_[True, pr[order][1:] != pr[order][:-1]]]

@@ -10,6 +10,8 @@
   one axis is in equilibrium at exactly θ = M / kr.  For general rotations the work-conjugate
   moment equals M to first order (ψ is the rotation vector to first order); the load is
   conservative by construction (it has a potential).
+* A uniform body force on the tissue: consistent nodal dead loads (`body_force_nodal_loads`),
+  applied with `applied_force_terms` (used by benchmarks/peers).
 """
 from __future__ import annotations
 
@@ -17,7 +19,7 @@ import numpy as np
 
 from .joints import angle_derivatives
 
-__all__ = ["applied_force_terms", "applied_moment_terms"]
+__all__ = ["applied_force_terms", "applied_moment_terms", "body_force_nodal_loads"]
 
 
 def applied_force_terms(p, F):
@@ -29,6 +31,18 @@ def applied_force_terms(p, F):
     F = np.broadcast_to(np.asarray(F, dtype=float), p.shape)
     energy = -np.einsum("nx,nx->n", F, p)
     return energy, -F[:, None, :].copy(), np.zeros((p.shape[0], 3, 3))
+
+
+def body_force_nodal_loads(tets, volume, b, n_nodes):
+    """Consistent nodal forces of a uniform body force b [N/m³] on linear tetrahedra.
+
+    W = −∫ b·x dV = −Σ_e V_e b·(x_0 + x_1 + x_2 + x_3)/4 (x linear, its mean over a tet is the
+    mean of its nodes), so node n carries the dead load F_n = b Σ_{e ∋ n} V_e / 4; pass the
+    result to `applied_force_terms` for W, ∇W = −F_n and the zero Hessian.  Returns (n_nodes, 3).
+    """
+    share = np.bincount(np.asarray(tets).ravel(), weights=np.repeat(np.asarray(volume, float) / 4.0, 4),
+                        minlength=n_nodes)
+    return share[:, None] * np.asarray(b, float)[None, :]
 
 
 def applied_moment_terms(u, M):

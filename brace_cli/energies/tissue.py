@@ -30,6 +30,11 @@ __all__ = [
     "tangent",
     "element_energies",
     "neohookean",
+    "kinematics",
+    "deformation",
+    "energy_gradient",
+    "element_hessians",
+    "element_hessian_blocks",
 ]
 
 #: Value for the HDF5 attribute ``/tissue/material/model``.
@@ -239,24 +244,186 @@ def neohookean(x, tets, Dm_inv, volume, mu, lam, hessian=False, project=True):
     m = tets.shape[0]
     mu = _bcast(mu, (m,))
     lam = _bcast(lam, (m,))
-    Ds = _edge_matrix(x, tets)
-    F = Ds @ Dm_inv
-    J = _element_J(x, tets, volume, Ds)
-    ok, lnJ, FiT = _safe_kinematics(F, J)
+    kin = kinematics(x, tets, Dm_inv, volume)
+    G = shape_gradients(Dm_inv)
+    energy, grad = energy_gradient(kin, G, tets, volume, mu, lam, len(x))
+    H = element_hessians(*kin, G, volume, mu, lam, project=project) if hessian else None
+    return energy, grad, H
 
+
+def energy_gradient(kin, G, tets, volume, mu, lam, n_nodes):
+    """Energy (inf if an element has J ≤ 0) and nodal gradient (n_nodes,3) from ``kinematics``.
+
+    mu, lam are (m,) arrays; G from :func:`shape_gradients`.
+    """
+    F, J, ok, lnJ, FiT = kin
     psi = strain_energy_density(F, mu, lam, J=J)
     energy = float(np.sum(volume * psi)) if np.all(ok) else np.inf
-
     P = mu[:, None, None] * (F - FiT) + (lam * lnJ)[:, None, None] * FiT
     P[~ok] = 0.0
-    G = shape_gradients(Dm_inv)
-    ge = volume[:, None, None] * np.einsum("eaj,eij->eai", G, P)  # (m, 4, 3)
-    grad = np.zeros_like(x)
-    np.add.at(grad, tets.ravel(), ge.reshape(-1, 3))
+    ge = (volume[:, None, None] * (G @ np.swapaxes(P, 1, 2))).reshape(-1, 3)  # (4m,3): V Σ_j G_aj P_ij
+    idx = np.asarray(tets).ravel()
+    grad = np.stack([np.bincount(idx, ge[:, i], minlength=n_nodes) for i in range(3)], axis=1)
+    return energy, grad
 
-    H = None
-    if hessian:
-        A = tangent(F, mu, lam, project=project, J=J).reshape(m, 3, 3, 3, 3)
-        H = np.einsum("eaj,eijkl,ebl->eaibk", G, A, G, optimize=True)
-        H = (volume[:, None, None] * H.reshape(m, 12, 12))
-    return energy, grad, H
+
+# ---------------------------------------------------------------------------------------
+# Element Hessians in closed form, and their PSD projection from the analytic eigensystem
+# ---------------------------------------------------------------------------------------
+
+def deformation(x, tets, Dm_inv, volume):
+    """(F, J) per element, J = det Ds / 6V (see ``_element_J``)."""
+    Ds = _edge_matrix(np.asarray(x, dtype=float), tets)
+    return Ds @ Dm_inv, _element_J(x, tets, volume, Ds)
+
+
+def kinematics(x, tets, Dm_inv, volume, FJ=None):
+    """(F, J, ok, ln J, F⁻ᵀ) per element; ln J and F⁻ᵀ are finite placeholders where J ≤ 0.
+
+    ``FJ``: (F, J) from ``deformation`` at the same x, if already computed (an energy-only
+    evaluation of the same state)."""
+    F, J = deformation(x, tets, Dm_inv, volume) if FJ is None else FJ
+    ok, lnJ, FiT = _safe_kinematics(F, J)
+    return F, J, ok, lnJ, FiT
+
+
+def _sym_eig3(C, max_sweeps=12):
+    """Eigenvalues w (m,3) and orthonormal eigenvectors (columns of V (m,3,3)) of symmetric 3×3
+    matrices, by cyclic Jacobi rotations on component arrays (Numerical Recipes §11.1).
+
+    Batched ``np.linalg.eigh`` costs a few µs per 3×3 matrix; these rotations vectorise over all
+    elements, and Jacobi stays accurate (orthonormal V to round-off) for repeated eigenvalues,
+    the common case near rest.
+    """
+    a = {(i, j): C[:, i, j].copy() for i in range(3) for j in range(i, 3)}
+    V = np.zeros_like(C)
+    V[:, 0, 0] = V[:, 1, 1] = V[:, 2, 2] = 1.0
+    scale = a[0, 0] ** 2 + a[1, 1] ** 2 + a[2, 2] ** 2 + 1e-300
+    for _ in range(max_sweeps):
+        off = a[0, 1] ** 2 + a[0, 2] ** 2 + a[1, 2] ** 2
+        if np.all(off <= 1e-32 * scale):
+            break
+        for p, q, r in ((0, 1, 2), (0, 2, 1), (1, 2, 0)):
+            apq = a[p, q]
+            with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+                theta = (a[q, q] - a[p, p]) / (2.0 * apq)
+                t = np.sign(theta) / (np.abs(theta) + np.sqrt(theta * theta + 1.0))
+            t = np.where(apq != 0.0, np.where(np.isfinite(theta), t, 0.0), 0.0)
+            c = 1.0 / np.sqrt(t * t + 1.0)
+            s = t * c
+            rp, rq = (min(r, p), max(r, p)), (min(r, q), max(r, q))
+            arp, arq = a[rp], a[rq]
+            a[p, p] = a[p, p] - t * apq
+            a[q, q] = a[q, q] + t * apq
+            a[p, q] = np.zeros_like(apq)
+            a[rp], a[rq] = c * arp - s * arq, s * arp + c * arq
+            vp, vq = V[:, :, p].copy(), V[:, :, q].copy()
+            V[:, :, p] = c[:, None] * vp - s[:, None] * vq
+            V[:, :, q] = s[:, None] * vp + c[:, None] * vq
+    return np.stack([a[0, 0], a[1, 1], a[2, 2]], axis=1), V
+
+
+def _mode_vectors(Q, G):
+    """b = Bᵀ vec(Q) (m,4,3) for 3×3 matrices Q (m,3,3): b_a = Q g_a."""
+    return G @ np.swapaxes(Q, 1, 2)
+
+
+def _negative_modes(F, lnJ, mu, lam):
+    """Negative eigenpairs of the tangent A (9×9), from the SVD F = U Σ Vᵀ (Smith et al. 2019).
+
+    In the basis M ↦ Uᵀ M V the tangent is A' = μ I + λ d dᵀ − c T', d = diag(1/σ), T'(E) = D Eᵀ D,
+    c = λ ln J − μ. Its eigenvectors are U E Vᵀ with E, for each pair i < j,
+    (e_i e_jᵀ ± e_j e_iᵀ)/√2 (eigenvalue μ ∓ c/(σ_i σ_j)), and diag(e) with e an eigenvector of
+    diag(μ − c/σ_i²) + λ d dᵀ. Per pair at most one of ± is negative: μ − |c|/(σ_i σ_j).
+
+    Returns (nu (m,3), Q (m,3,3,3)): the pair modes' eigenvalue clamped to ≤ 0 (0: nothing to
+    remove) and eigenvector for all elements (dense: most elements under compression have
+    negative twist modes), and a list of (element indices, eigenvalue < 0, Q) for the rare
+    negative diagonal modes.
+    """
+    w, V = _sym_eig3(np.swapaxes(F, 1, 2) @ F)
+    sig = np.sqrt(np.maximum(w, 0.0))
+    U = (F @ V) / sig[:, None, :]
+    c = lam * lnJ - mu
+    sgn = np.where(c > 0, 1.0, -1.0)[:, None, None] / np.sqrt(2.0)  # + : "flip" mode, − : "twist" mode
+    pairs = ((0, 1), (0, 2), (1, 2))
+    nu = np.stack([np.minimum(mu - np.abs(c) / (sig[:, i] * sig[:, j]), 0.0) for i, j in pairs], axis=1)
+    Q = np.stack([U[:, :, i, None] * V[:, None, :, j] / np.sqrt(2.0) + sgn * U[:, :, j, None] * V[:, None, :, i]
+                  for i, j in pairs], axis=1)
+    rare = []
+    diag = mu[:, None] - c[:, None] / sig ** 2
+    e = np.flatnonzero(np.any(diag < 0, axis=1))  # strong stretch only; else diag + λddᵀ is PSD
+    if len(e):
+        d = 1.0 / sig[e]
+        M = lam[e, None, None] * d[:, :, None] * d[:, None, :]
+        M[:, [0, 1, 2], [0, 1, 2]] += diag[e]
+        ev, EV = np.linalg.eigh(M)
+        for k in range(3):
+            neg = np.flatnonzero(ev[:, k] < 0)
+            if len(neg):
+                ee = e[neg]
+                rare.append((ee, ev[neg, k], (U[ee] * EV[neg, None, :, k]) @ np.swapaxes(V[ee], 1, 2)))
+    return nu, Q, rare
+
+
+#: The 10 node pairs (a, b), a ≤ b, of a tetrahedron: the blocks a symmetric element Hessian needs.
+UPPER = (np.array([0, 0, 0, 0, 1, 1, 1, 2, 2, 3]), np.array([0, 1, 2, 3, 1, 2, 3, 2, 3, 3]))
+
+
+def _outer_blocks(x, y, a, b):
+    """Blocks x_a y_bᵀ for the node pairs (a[p], b[p]) in component-major layout (3,3,m,P),
+    from component-major node vectors x, y (3,m,4)."""
+    xa, yb = x[:, :, a], y[:, :, b]
+    return xa[:, None] * yb[None, :]
+
+
+def element_hessian_blocks(F, J, ok, lnJ, FiT, G, volume, mu, lam, project=True, GG=None):
+    """The blocks H_ab (a ≤ b, pairs ``UPPER``) of the element Hessians; H_ba = H_abᵀ.
+
+    Returned component-major, (3,3,m,10): ``H[i, k, e, p] = (H_e)_{a_p b_p}[i, k]``, so that
+    every arithmetic step runs on long contiguous arrays (numpy is several times slower on
+    trailing 3×3 axes); ``element_hessians`` gives the plain (m,12,12) matrices.
+
+    With u_a = F⁻ᵀ g_a (g_a = G[a]) and c = λ ln J − μ the tangent contracts to
+        H_ab = V (μ (g_a·g_b) I + λ u_a u_bᵀ − c u_b u_aᵀ),
+    the same matrix as V Bᵀ A B with ``tangent`` (no 9×9 intermediate, no 12×12 product).
+    With ``project``, V Bᵀ A⁺ B: A⁺ clamps the negative eigenvalues of A, taken from the
+    analytic eigensystem (``_negative_modes``), so H⁺ = H − V Σ_neg ν_k b_k b_kᵀ, b_k = Bᵀ vec(Q_k).
+    Zero where J ≤ 0. ``GG``: μ V (g_a·g_b) (m,10) if precomputed (it does not change).
+    """
+    a, b = UPPER
+    Gc = np.moveaxis(G, 2, 0)                                       # (3,m,4): Gc[j,e,a] = G[e,a,j]
+    fc = np.moveaxis(FiT, (1, 2), (0, 1))                           # fc[i,j,e] = F⁻ᵀ[e,i,j]
+    u = np.stack([sum(fc[i, j][:, None] * Gc[j] for j in range(3)) for i in range(3)])  # u[i,e,a]
+    lv, cv = (lam * volume)[:, None], ((lam * lnJ - mu) * volume)[:, None]
+    H = _outer_blocks(u * lv, u, a, b)
+    H -= _outer_blocks(u * cv, u, b, a)                             # c u_b u_aᵀ
+    if GG is None:
+        GG = (mu * volume)[:, None] * np.einsum("epj,epj->ep", G[:, a], G[:, b])
+    for i in range(3):
+        H[i, i] += GG
+    if project:
+        # − V Σ ν b bᵀ over the negative modes (ν < 0), as + Σ b' b'ᵀ with b' = √(−Vν) b
+        Fs = np.where(ok[:, None, None], F, np.eye(3))  # J ≤ 0 is zeroed below anyway
+        nu, Q, rare = _negative_modes(Fs, lnJ, mu, lam)
+        wgt = np.sqrt(-volume[:, None] * nu)
+        for n in range(3):
+            qc = np.moveaxis(Q[:, n] * wgt[:, n, None, None], (1, 2), (0, 1))   # (3,3,m)
+            bm = np.stack([sum(qc[i, j][:, None] * Gc[j] for j in range(3)) for i in range(3)])
+            H += _outer_blocks(bm, bm, a, b)
+        for e, nu_e, Q_e in rare:
+            be = _mode_vectors(Q_e, G[e]) * np.sqrt(-volume[e] * nu_e)[:, None, None]
+            H[:, :, e] += np.moveaxis(np.einsum("epi,epk->epik", be[:, a], be[:, b]), (2, 3), (0, 1))
+    H[:, :, ~ok] = 0.0
+    return H
+
+
+def element_hessians(F, J, ok, lnJ, FiT, G, volume, mu, lam, project=True):
+    """Element Hessians (m,12,12), slot-major, from ``element_hessian_blocks`` (same arguments)."""
+    m = len(F)
+    a, b = UPPER
+    Hb = np.moveaxis(element_hessian_blocks(F, J, ok, lnJ, FiT, G, volume, mu, lam, project), (0, 1), (2, 3))
+    H = np.empty((m, 4, 4, 3, 3))
+    H[:, b, a] = np.swapaxes(Hb, -1, -2)
+    H[:, a, b] = Hb
+    return H.transpose(0, 1, 3, 2, 4).reshape(m, 12, 12)

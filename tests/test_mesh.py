@@ -1,0 +1,35 @@
+"""The tissue mesh of `brace mesh`: valid tetrahedra, samples attached to bones, skin intact."""
+import subprocess
+import sys
+
+import h5py
+import numpy as np
+import trimesh
+
+from conftest import ROOT
+
+
+def test_tets_positive_and_samples_attached(coarse_s1):
+    with h5py.File(coarse_s1 / "mesh.h5") as f:
+        nodes, tets = f["tissue/nodes"][()], f["tissue/tets"][()]
+        attached = f["tissue/attached_bone"][()]
+        skin_v, skin_f = f["skin/vertices"][()], f["skin/faces"][()]
+        n_bones = len(f["bones/names"])
+    x = nodes[tets]
+    vol = np.einsum("ij,ij->i", np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), x[:, 3] - x[:, 0]) / 6
+    assert vol.min() > 0
+    assert np.all(np.bincount(tets.ravel(), minlength=len(nodes)) > 0)  # no orphan nodes
+    on_bone = attached >= 0
+    assert 300 < on_bone.sum() < len(nodes) and attached.max() < n_bones
+    skin = trimesh.Trimesh(skin_v, skin_f, process=False)
+    assert skin.is_watertight and skin.is_winding_consistent
+    # the mesh fills the skin: tissue volume within 25 % of the enclosed volume (bones excluded)
+    assert 0.75 * skin.volume < vol.sum() < skin.volume
+
+
+def test_inspect_prints_quality(coarse_s1):
+    r = subprocess.run([sys.executable, "-m", "brace_cli.cli", "inspect", str(coarse_s1 / "mesh.h5")],
+                       capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    line = next(s for s in r.stdout.splitlines() if s.startswith("mesh quality"))
+    assert "min dihedral" in line and "radius-edge" in line

@@ -1,0 +1,80 @@
+"""Numerical extremes, fast subset (issue 8.2; the full table is benchmarks/robustness.py ->
+docs/robustness.md). On the shared coarse S1 (conftest.coarse_s1, ~7.7k tetrahedra): each case
+either converges — exit 0, residual within tolerance, no NaN/inf in any dataset or attribute —
+or stops with the one-line non-convergence error (exit 5) and writes nothing.
+"""
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+import yaml
+
+ROOT = Path(__file__).resolve().parent.parent
+BRACE = [sys.executable, "-m", "brace_cli.cli"]
+
+
+def brace(*args):
+    return subprocess.run(BRACE + ["-q", *map(str, args)], cwd=ROOT, capture_output=True, text=True)
+
+
+def non_finite(path):
+    bad = []
+    with h5py.File(path) as f:
+        objs = [("/", f)]
+        f.visititems(lambda n, o: objs.append(("/" + n, o)))
+        for name, obj in objs:
+            values = [(name, obj[()])] if isinstance(obj, h5py.Dataset) else []
+            values += [(f"{name}@{k}", v) for k, v in obj.attrs.items() if k != "age_years"]
+            for where, v in values:
+                a = np.asarray(v)
+                if a.dtype.kind in "fc" and not np.all(np.isfinite(a)):
+                    bad.append(where)
+    return bad
+
+
+def assert_converged(r, out):
+    assert r.returncode == 0, r.stderr
+    with h5py.File(out) as f:
+        m = dict(f["metrics"].attrs)
+        tol = yaml.safe_load(f.attrs["config_yaml"])["solver"]["tolerance_N"]
+    assert m["residual_N"] <= tol, m["residual_N"]
+    assert m["newton_iterations"] >= 1
+    assert not non_finite(out), non_finite(out)
+    return m
+
+
+@pytest.mark.parametrize("name,sets", [
+    ("soft_1kPa", ["tissue.young_Pa=1e3"]),
+    ("nearly_incompressible", ["tissue.poisson=0.499"]),
+    ("stiff_contact_1e9", ["contact.k_contact_N_per_m3=1e9"]),
+])
+def test_extreme_parameters_converge(coarse_s1, tmp_path, name, sets):
+    out = tmp_path / f"{name}.h5"
+    args = [a for s in sets for a in ("--set", s)]
+    m = assert_converged(brace("simulate", coarse_s1 / "brace.h5", "-o", out, *args), out)
+    assert 0 < m["total_force_N"] < 2000
+
+
+def test_tight_brace_converges_with_more_force(coarse_s1, tmp_path):
+    """s = 0.80 at every height (bounds widened at init-brace): converges, presses harder."""
+    b = tmp_path / "brace_wide.h5"
+    r = brace("init-brace", coarse_s1 / "mesh.h5", "-o", b, "--set", "brace.scale_bounds=[0.8,1.1]")
+    assert r.returncode == 0, r.stderr
+    out = tmp_path / "tight.h5"
+    m = assert_converged(brace("simulate", b, "-o", out, "--design=0.8,0.8,0.8,0,0,0"), out)
+    with h5py.File(coarse_s1 / "sim.h5") as f:
+        base = f["metrics"].attrs["total_force_N"]
+    assert m["total_force_N"] > base
+
+
+def test_iteration_cap_is_a_clear_error(coarse_s1, tmp_path):
+    out = tmp_path / "capped.h5"
+    r = brace("simulate", coarse_s1 / "brace.h5", "-o", out, "--set", "solver.max_iterations=3")
+    assert r.returncode == 5
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert lines[0].startswith("error: equilibrium: Newton did not converge in 3 iterations (residual")
+    assert not out.exists() and not out.with_name(out.name + ".tmp").exists()
