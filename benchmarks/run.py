@@ -46,7 +46,11 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 # mesh.max_volume_m3 of the sweep (S1 tets: ~7.7k floor, 10.5k default, ~50k, ~97k)
-SWEEP = [("8k", "1e-4"), ("default", None), ("25k", "1e-6"), ("50k", "4e-7"), ("100k", "2e-7")]
+# mesh levels: label, extra `brace mesh` arguments (~2k needs the coarse anatomy sampling too)
+SWEEP = [("2k", ["--pipeline", str(ROOT / "pipelines/coarse.yaml")]),
+         ("8k", ["--set", "mesh.max_volume_m3=1e-4"]), ("default", []),
+         ("25k", ["--set", "mesh.max_volume_m3=1e-6"]), ("50k", ["--set", "mesh.max_volume_m3=4e-7"]),
+         ("100k", ["--set", "mesh.max_volume_m3=2e-7"])]
 GOALS = {"newton_iter_over_factor": ("<=", 2.0), "adjoint_over_forward": ("<=", 0.25),
          "fd_over_adjoint_K3": (">=", 9.2), "optimize_wall_s": ("<=", 60.0),
          "newton_iter_slope": ("<=", 1.3), "peak_rss_gb_100k": ("<=", 4.0)}
@@ -155,6 +159,7 @@ def child_engine(path, with_adjoint):
         for k, c in zip(pieces, (a, f, b, ls, g)):
             pieces[k].append(c.cpu)
     fac_cpu += pieces["factor"]
+    terms = term_costs(sysm, state, model)
     steady = {k: float(np.median(v)) for k, v in pieces.items()}
     steady["factor"] = float(np.median(fac_cpu))  # the same sample as the ratio's denominator
     per_it = [r[0] for r in runs]
@@ -165,7 +170,7 @@ def child_engine(path, with_adjoint):
            "newton_iter_s": per_it[k], "newton_iter_runs_s": per_it, "newton_iter_wall_s": runs[k][1],
            "factor_s": float(np.median(fac_cpu)), "factor_min_s": min(fac_cpu), "factor_max_s": max(fac_cpu),
            "factorisations_timed": len(fac_cpu), "factor_wall_s": float(np.median(fac_wall)),
-           "steady_iteration": steady, "steady_iter_s": sum(steady.values()),
+           "steady_iteration": steady, "steady_iter_s": sum(steady.values()), "terms_s": terms,
            "per_iteration_wall": {k: tm[k] / it for k in ("assembly", "factor", "solve", "line_search")}}
     if with_adjoint:
         m = ev.metrics(state)
@@ -188,6 +193,35 @@ def child_engine(path, with_adjoint):
                    adjoint_over_forward_range=[min(r), max(r)], forward_warm_wall_s=float(np.median(fw)),
                    adjoint_wall_s=float(np.median(aw)))
     out["peak_rss_gb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 ** 2
+    return out
+
+
+def term_costs(sysm, state, model):
+    """CPU seconds per energy term at the equilibrium (value+gradient, then element Hessians),
+    and the contact's point location (one re-assignment pass): the braced scene's contact cost
+    shown beside the tissue's. Medians of 7."""
+    fr = sysm.Q.update(state)
+    out = {}
+    for term in sysm.terms:
+        g, h = [], []
+        for _ in range(7):
+            with Clock() as a:
+                tev = term.evaluate(fr.Y, state, gradient=True, hessian=False, project=False)
+            with Clock() as b:
+                term.hessian(tev, fr.Y, state, False)
+            g.append(a.cpu), h.append(b.cpu)
+        out[term.name] = {"gradient": float(np.median(g)), "hessian": float(np.median(h))}
+    c = getattr(model, "contact", None)
+    if c is not None:
+        t = []
+        for _ in range(7):
+            saved = c.assign.copy()
+            c.assign[:] = -1  # force a full location of every point
+            with Clock() as a:
+                c.reassign(fr.Y)
+            c.assign[:] = saved
+            t.append(a.cpu)
+        out["contact_locate_all"] = {"gradient": float(np.median(t)), "hessian": 0.0}
     return out
 
 
@@ -241,8 +275,7 @@ def main():
         # 1. the mesh sweep: Newton iteration vs factorisation at every size ------------------
         sweep = [s for s in SWEEP if not (args.quick and s[0] in ("50k", "100k"))]
         rows = []
-        for label, vol in sweep:
-            extra = ["--set", f"mesh.max_volume_m3={vol}"] if vol else []
+        for label, extra in sweep:
             t_mesh = cli("mesh", subject, "-o", tmp / f"mesh_{label}.h5", *extra)
             cli("init-brace", tmp / f"mesh_{label}.h5", "-o", tmp / f"brace_{label}.h5")
             r = child("engine", tmp / f"brace_{label}.h5", int(label == "default"))
@@ -256,6 +289,10 @@ def main():
                   f"peak RSS {r['peak_rss_gb']:.2f} GB",
                   flush=True)
         absolute["sweep"] = rows
+        terms = next(r for r in rows if r["label"] == "default")["terms_s"]
+        print("         default mesh, cost per term at the equilibrium (ms CPU, value+gradient / Hessian): "
+              + "; ".join(f"{k} {1e3 * v['gradient']:.1f} / {1e3 * v['hessian']:.1f}" for k, v in terms.items()),
+              flush=True)
         dflt = next(r for r in rows if r["label"] == "default")
         out["newton_iter_over_factor"] = dflt["steady_iter_s"] / dflt["factor_s"]
         out["newton_iter_over_factor_cold"] = dflt["newton_iter_s"] / dflt["factor_s"]

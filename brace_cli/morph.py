@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import copy
 import logging
-from pathlib import Path
 
 import numpy as np
 from scipy.interpolate import RBFInterpolator
