@@ -43,7 +43,9 @@ else
 REPORT_INPUTS := $(OPTS)
 endif
 
-cohort: $(RESULTS)/cobb.csv
+EXPORTS := $(SUBJECTS:%=$(RESULTS)/%_brace.stl)
+
+cohort: $(RESULTS)/cobb.csv $(EXPORTS)
 	@echo "cohort done: tables and figures in $(RESULTS)/"
 
 $(WORK)/%/mesh.h5: subjects/%.yaml $(PIPELINE) | $(STAMP)
@@ -63,7 +65,10 @@ $(WORK)/%/opt_fd.h5: $(WORK)/%/sim.h5
 
 $(RESULTS)/cobb.csv: $(REPORT_INPUTS)
 	$(BRACE) report $(OPTS) -o $(RESULTS)
-	@for s in $(SUBJECTS); do $(BRACE) export $(WORK)/$$s/opt.h5 --vtu $(RESULTS)/$${s}_trunk.vtu --stl $(RESULTS)/$${s}_brace.stl || exit 1; done
+
+# ParaView trunk and the brace shell for fabrication, per subject
+$(RESULTS)/%_brace.stl: $(WORK)/%/opt.h5
+	$(BRACE) export $< --vtu $(RESULTS)/$*_trunk.vtu --stl $@
 
 .PRECIOUS: $(WORK)/%/mesh.h5 $(WORK)/%/brace.h5 $(WORK)/%/sim.h5 $(WORK)/%/opt.h5 $(WORK)/%/opt_fd.h5
 

@@ -4,7 +4,7 @@ Every combination of mesh level (a pipeline file each) x Newton tolerance x grad
 evaluates the braced equilibrium and dL/dp at one design p*, from rest, as an optimisation step
 would: wall time, Newton iterations, Cobb angle, force, and the errors of Cobb angle and
 gradient against the finest mesh at the tightest tolerance with the adjoint. p* is `--design`,
-or else the optimum of a short adjoint optimisation on the first level given by `--reference`
+or else the optimum of a short adjoint optimisation on the `default` level (else the first)
 (so the errors are those of a corrected spine, not of the nearly unbraced initial design).
 
 Writes DIR/sweep.csv, DIR/sweep.png (error against time) and DIR/<level>/{mesh,brace}.h5.
@@ -57,7 +57,8 @@ def command(subject_file, outdir, levels, tolerances, gradients, design, referen
             raise ConfigError("--gradients", m, "expected adjoint or fd")
     stage_files = [_stage_files(subject_file, lf, out, overrides) for lf in level_files]
 
-    p_star = parse_design(design) if design else _reference_design(stage_files[0], overrides, reference_steps)
+    ref_level = next((s for s in stage_files if s[0] == "default"), stage_files[0])
+    p_star = parse_design(design) if design else _reference_design(ref_level, overrides, reference_steps)
     log.info("sweep design p* = %s", np.array2string(p_star, precision=4))
     rows = []
     for (name, brace_h5, tets), lf in zip(stage_files, level_files):
@@ -71,6 +72,7 @@ def command(subject_file, outdir, levels, tolerances, gradients, design, referen
                 rows.append(row)
     _errors_against_reference(rows, tols, methods)
     _write_csv(out / "sweep.csv", rows)
+    (out / "sweep_design.txt").write_text("p* = " + ",".join(f"{v:.6g}" for v in p_star) + "\n")
     _plot(out / "sweep.png", rows)
     click.echo(f"sweep: {len(rows)} runs -> {out / 'sweep.csv'}, {out / 'sweep.png'}")
 
@@ -96,10 +98,10 @@ def _stage_files(subject_file, pipeline, out, overrides):
     sets = [a for o in overrides for a in ("--set", o)]
     mesh, brace = d / "mesh.h5", d / "brace.h5"
     if not mesh.exists():
-        main(["-q", "mesh", str(subject_file), "-o", str(mesh), "--pipeline", pipeline, *sets],
+        main(["mesh", str(subject_file), "-o", str(mesh), "--pipeline", pipeline, *sets],
              standalone_mode=False)
     if not brace.exists():
-        main(["-q", "init-brace", str(mesh), "-o", str(brace), *sets], standalone_mode=False)
+        main(["init-brace", str(mesh), "-o", str(brace), *sets], standalone_mode=False)
     with h5py.File(brace) as f:
         tets = int(f["tissue/tets"].shape[0])
     return name, brace, tets
