@@ -261,6 +261,7 @@ class ContactTerm:
         self.locator = contact_energy.TetLocator(self.tets, cand)
         self.assign = np.full(len(brace_q), -1)
         self.slack = float(slack)
+        self.max_moves = 4  # tets a point may visit within one equilibrium (see reassign)
         self.last = None
 
     def static_elements(self):
@@ -295,7 +296,10 @@ class ContactTerm:
         # a point that left its tet but lies in no candidate tet is outside the trunk
         if visited is not None:
             back = np.isin(idx * (len(self.tets) + 1) + t_new + 1, visited) & (t_new != a[idx])
-            t_new[back] = a[idx][back]
+            # a point that already had `max_moves` tets in this equilibrium is sliding along
+            # the skin one small tet per re-solve (fine meshes): it keeps its tet too
+            moves = np.bincount(visited // (len(self.tets) + 1), minlength=len(a))
+            t_new[back | (moves[idx] > self.max_moves)] = a[idx][back | (moves[idx] > self.max_moves)]
         changed = int(np.sum(t_new != a[idx]))
         a[idx] = t_new
         return changed

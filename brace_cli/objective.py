@@ -58,7 +58,7 @@ class Evaluator:
                              f"rest Cobb angle {math.degrees(psi0):.2f} deg is below 1 deg: nothing to correct")
         self.state = model.rest_state()
         self.solves = 0
-        self.max_reassign = 12
+        self.max_reassign = 40
         self.freeze_below_N = 1.0
         self.freeze_contacts = False
         self.newton_iterations = 0
