@@ -26,8 +26,7 @@ class DesignProblem:
         self.cache = {}
         self.last = None
         self.anchor = None      # equilibrium of the first design: the start of every solve
-        self.anchor_predictor = None
-        self.predict = True     # start from the anchor's first-order prediction at p
+        self.anchor_predictor = None  # dx/dp at the anchor: Newton starts from its prediction
         self.rejected = 0       # trial designs whose equilibrium did not converge
         self.max_rejected = 8
         self.L_max = -np.inf
@@ -51,7 +50,7 @@ class DesignProblem:
         if self.anchor is None:
             self.anchor = state
             self.anchor_assign = contact.assign.copy() if contact is not None else None
-            self.anchor_predictor = self.ev.predictor(state) if self.predict else None
+            self.anchor_predictor = self.ev.predictor(state)
         return state
 
     def value_and_grad(self, p):
@@ -87,8 +86,9 @@ class DesignProblem:
             raise exc
         log.warning("no equilibrium at trial design %s (%s): step rejected",
                     np.array2string(p, precision=4), exc)
-        self.ev.model.set_design(self.last[0])
-        self.ev.state = self.last[1]
+        # the failed solve left the model (design, contact assignment and forces) elsewhere:
+        # the last good design must be solved again (from the anchor) before it is reported
+        self.cache = {}
         return self.L_max + 1.0, self.last[4]
 
     def fd_gradient(self, p, L0, ends, base_state):
