@@ -17,7 +17,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from .common import resolve_config, set_option
+from .common import resolve_config, set_option, stored_config
 
 log = logging.getLogger("brace.sweep")
 
@@ -48,23 +48,24 @@ def command(subject_file, outdir, levels, tolerances, gradients, design, referen
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise OutputError(outdir, "", f"cannot create the directory ({exc.strerror})") from None
+        raise OutputError(f"{outdir}: cannot create the output directory ({exc.strerror or exc})") from None
     level_files = [s.strip() for s in levels.split(",") if s.strip()]
     tols = _floats(tolerances, "--tolerances")
     methods = [m.strip() for m in gradients.split(",")]
     for m in methods:
         if m not in ("adjoint", "fd"):
             raise ConfigError("--gradients", m, "expected adjoint or fd")
-    stage_files = [_stage_files(subject_file, lf, out, overrides) for lf in level_files]
+    verbosity = click.get_current_context().find_root().obj["verbosity"]
+    stage_files = [_stage_files(subject_file, lf, out, overrides, verbosity) for lf in level_files]
 
     ref_level = next((s for s in stage_files if s[0] == "default"), stage_files[0])
-    p_star = parse_design(design) if design else _reference_design(ref_level, overrides, reference_steps)
+    p_star = parse_design(design) if design else _reference_design(ref_level[1], reference_steps)
     log.info("sweep design p* = %s", np.array2string(p_star, precision=4))
     rows = []
-    for (name, brace_h5, tets), lf in zip(stage_files, level_files):
+    for name, (model, cfg), tets in stage_files:
         for tol in tols:
             for method in methods:
-                row = _evaluate(brace_h5, overrides, p_star, tol, method)
+                row = _evaluate(model, cfg, p_star, tol, method)
                 row.update(level=name, tets=tets, tolerance_N=tol, gradient=method)
                 log.info("%-8s %6d tets  tol %.0e  %-7s  %6.1f s  %3d its  Cobb %s  force %s",
                          name, tets, tol, method, row["wall_s"], row["newton_iterations"],
@@ -88,40 +89,43 @@ def _floats(text, source):
     return v
 
 
-def _stage_files(subject_file, pipeline, out, overrides):
-    """mesh.h5 and brace.h5 of one level, built once (reused when already there)."""
-    import h5py
+def _stage_files(subject_file, pipeline, out, overrides, verbosity):
+    """(name, (model, cfg), tets) of one level; its mesh.h5 and brace.h5 are made by the
+    stage commands themselves (at the sweep's own verbosity) once, and reused after."""
     from ..cli import main
+    from ..simulation import model_from_file
+    from ..stagefile import open_stage
     name = Path(pipeline).stem
     d = out / name
     d.mkdir(exist_ok=True)
+    flags = ["-v"] * max(verbosity, 0) + ["-q"] * max(-verbosity, 0)
     sets = [a for o in overrides for a in ("--set", o)]
     mesh, brace = d / "mesh.h5", d / "brace.h5"
     if not mesh.exists():
-        main(["mesh", str(subject_file), "-o", str(mesh), "--pipeline", pipeline, *sets],
+        main([*flags, "mesh", str(subject_file), "-o", str(mesh), "--pipeline", pipeline, *sets],
              standalone_mode=False)
     if not brace.exists():
-        main(["init-brace", str(mesh), "-o", str(brace), *sets], standalone_mode=False)
-    with h5py.File(brace) as f:
-        tets = int(f["tissue/tets"].shape[0])
-    return name, brace, tets
+        main([*flags, "init-brace", str(mesh), "-o", str(brace), *sets], standalone_mode=False)
+    with open_stage(brace, ("brace",)) as f:
+        cfg = resolve_config(None, overrides, *stored_config(f))
+        model = model_from_file(f, cfg)
+    return name, (model, cfg), len(model.trunk.tets)
 
 
-def _model(brace_h5, overrides, tol=None):
-    from ..simulation import model_from_file
-    from ..stagefile import open_stage
-    with open_stage(brace_h5, ("brace",)) as f:
-        cfg = resolve_config(None, overrides, f.attrs["config_yaml"])
-        if tol is not None:
-            cfg["solver"]["tolerance_N"] = tol
-        return model_from_file(f, cfg), cfg
+def _fresh(model):
+    """Back to a just-built model: no contact assignment, no factorisation (each sweep row is
+    timed as a first solve, symbolic analysis included)."""
+    if getattr(model, "contact", None) is not None:
+        model.contact.assign[:] = -1
+    model.system.factorizer = None
+    return model
 
 
-def _reference_design(stage, overrides, steps):
+def _reference_design(level, steps):
     from ..objective import Evaluator
     from ..optimization import optimize
-    model, cfg = _model(stage[1], overrides)
-    ev = Evaluator(model)
+    model, cfg = level
+    ev = Evaluator(_fresh(model))
     opts = dict(cfg["optimizer"], max_iterations=steps)
     g = cfg["gradient"]
     res = optimize(ev, model.brace["design_initial"], model.brace["design_bounds"], "adjoint", opts,
@@ -129,13 +133,13 @@ def _reference_design(stage, overrides, steps):
     return np.asarray(res["last"][0], float)
 
 
-def _evaluate(brace_h5, overrides, p, tol, method):
+def _evaluate(model, cfg, p, tol, method):
     """One optimisation step's work at p: equilibrium from rest, then dL/dp."""
     from ..errors import ConvergenceError
+    from ..newton import SolverSettings
     from ..objective import Evaluator
     from ..optimization import DesignProblem
-    model, cfg = _model(brace_h5, overrides, tol)
-    ev = Evaluator(model)
+    ev = Evaluator(_fresh(model), SolverSettings.from_config(dict(cfg["solver"], tolerance_N=tol)))
     g = cfg["gradient"]
     t0 = time.perf_counter()
     try:
@@ -173,21 +177,15 @@ def _fmt(v, spec=".3f"):
 
 
 def _write_csv(path, rows):
-    from ..errors import OutputError
-    tmp = Path(str(path) + ".tmp")
-    try:
-        with open(tmp, "w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(COLUMNS)
-            for r in rows:
-                w.writerow([r["level"], r["tets"], f"{r['tolerance_N']:g}", r["gradient"], f"{r['wall_s']:.3f}",
-                            r["newton_iterations"], r["solves"], int(r["converged"]), _fmt(r["cobb_deg"], ".4f"),
-                            _fmt(r["force_N"], ".2f"), _fmt(r["cobb_error_deg"], ".3e"),
-                            _fmt(r["gradient_rel_error"], ".3e")])
-        tmp.replace(path)
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise OutputError(path, "", f"cannot write ({exc.strerror})") from None
+    from ..export import atomic_path
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(COLUMNS)
+        for r in rows:
+            w.writerow([r["level"], r["tets"], f"{r['tolerance_N']:g}", r["gradient"], f"{r['wall_s']:.3f}",
+                        r["newton_iterations"], r["solves"], int(r["converged"]), _fmt(r["cobb_deg"], ".4f"),
+                        _fmt(r["force_N"], ".2f"), _fmt(r["cobb_error_deg"], ".3e"),
+                        _fmt(r["gradient_rel_error"], ".3e")])
 
 
 def _plot(path, rows):
