@@ -54,7 +54,6 @@ RESCALE_TOLERANCE = 1e-3     # template height kept when the spine lengths agree
 STRAIGHT_TEMPLATE = {"cobb_deg": 0.05, "apex": "T8", "upper_end": "T5", "lower_end": "T12",
                      "convex_side": "right"}
 RBF_KERNEL = "thin_plate_spline"
-RIBS_POSTERIOR_RIGID = True  # posterior rib halves move rigidly with their vertebra
 
 
 def _polyline_length(c):
@@ -84,7 +83,7 @@ def measured_curve(lm):
     return main_curve(I, lm.sup, lm.inf, lm.centres, lm.names)
 
 
-def template_subject(subject, lm, cfg, source):
+def template_subject(subject, lm, source):
     """The subject dict the synthetic template is built from, and notes for provenance."""
     notes = {}
     tsub = {k: copy.deepcopy(v) for k, v in subject.items() if k != "geometry"}
@@ -119,7 +118,7 @@ def _build(tsub, cfg, source):
 
 def fit_template(subject, cfg, lm, source):
     """Template anatomy scaled to the landmark spine length."""
-    tsub, notes = template_subject(subject, lm, cfg, source)
+    tsub, notes = template_subject(subject, lm, source)
     T = _build(tsub, cfg, source)
     ratio = _polyline_length(lm.centres) / _polyline_length(T.vertebra_centres)
     H = float(subject["height_cm"])
@@ -165,8 +164,6 @@ def rigid_owner(T):
     front, so the front follows the field.
     """
     owner = np.where(T.sample_bone < _NV, T.sample_bone, -1)
-    if not RIBS_POSTERIOR_RIGID:
-        return owner
     for b, name in enumerate(T.bone_names):
         if T.bone_kind[b] != "rib":
             continue

@@ -25,11 +25,11 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .anatomy import VERTEBRAE
 from .errors import InputError
 
 log = logging.getLogger("brace.userdata")
 
-VERTEBRAE = [f"T{i}" for i in range(1, 13)] + [f"L{i}" for i in range(1, 6)]
 LANDMARK_COLUMNS = ("vertebra", "x", "y", "z", "sup_x", "sup_y", "sup_z", "inf_x", "inf_y", "inf_z")
 SKIN_SUFFIXES = (".stl", ".obj", ".ply")
 UNIT_SCALE = {"m": 1.0, "mm": 1.0e-3}
