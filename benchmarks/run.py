@@ -289,11 +289,11 @@ def main():
                   f"peak RSS {r['peak_rss_gb']:.2f} GB",
                   flush=True)
         absolute["sweep"] = rows
-        terms = next(r for r in rows if r["label"] == "default")["terms_s"]
+        dflt = next(r for r in rows if r["label"] == "default")
+        terms = dflt["terms_s"]
         print("         default mesh, cost per term at the equilibrium (ms CPU, value+gradient / Hessian): "
               + "; ".join(f"{k} {1e3 * v['gradient']:.1f} / {1e3 * v['hessian']:.1f}" for k, v in terms.items()),
               flush=True)
-        dflt = next(r for r in rows if r["label"] == "default")
         out["newton_iter_over_factor"] = dflt["steady_iter_s"] / dflt["factor_s"]
         out["newton_iter_over_factor_cold"] = dflt["newton_iter_s"] / dflt["factor_s"]
         absolute["steady_iteration_s"] = dflt["steady_iteration"]

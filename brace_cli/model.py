@@ -28,7 +28,6 @@ class TissueTerm:
         self.tets = np.asarray(tets, np.int64)
         self.Dm_inv, self.volume = tet_reference(nodes, self.tets)
         self.G = shape_gradients(self.Dm_inv)  # constant: computed once
-        self.mu, self.lam = mu, lam
         m = len(self.tets)
         self.mu_e, self.lam_e = np.full(m, float(mu)), np.full(m, float(lam))
         a, b = UPPER  # the constant part μ V (g_a·g_b) of the element Hessians
@@ -143,10 +142,6 @@ class BraceMap:
 
     def frame(self, q):
         return BraceFrame(self, q)
-
-    def evaluate(self, q, second=False):
-        """All per-point derivatives as arrays (brace.brace_point_derivatives); for checks."""
-        return self.geo.brace_point_derivatives(q, self.d, self.dd_dp, self.half, self.hinge)
 
 
 class BraceFrame:
@@ -299,7 +294,8 @@ class ContactTerm:
             # a point that already had `max_moves` tets in this equilibrium is sliding along
             # the skin one small tet per re-solve (fine meshes): it keeps its tet too
             moves = np.bincount(visited // (len(self.tets) + 1), minlength=len(a))
-            t_new[back | (moves[idx] > self.max_moves)] = a[idx][back | (moves[idx] > self.max_moves)]
+            keep = back | (moves[idx] > self.max_moves)
+            t_new[keep] = a[idx][keep]
         changed = int(np.sum(t_new != a[idx]))
         a[idx] = t_new
         return changed

@@ -206,7 +206,7 @@ def solve(system, state, settings=None, factorizer=None, label="equilibrium", re
                 # near equilibrium energy differences drown in round-off: accept a step that
                 # reduces the residual while the energy is unchanged to machine precision
                 if abs(Et - E0) <= 1e-12 * max(abs(E0), 1.0):
-                    ev_t = system.evaluate(trial, gradient=True)
+                    ev_t = system.evaluate(trial, gradient=True, prev=ev_t)
                     if np.max(np.abs(ev_t["grad"])) < r:
                         break
             alpha *= 0.5
@@ -217,7 +217,7 @@ def solve(system, state, settings=None, factorizer=None, label="equilibrium", re
         t4 = time.perf_counter()
         refreshed = refresh is not None and refresh(state, r)
         if refreshed or "grad" not in ev_t:  # the accepted trial's own work is reused
-            ev = system.evaluate(state, gradient=True, prev=ev_t if "frame" in ev_t else None)
+            ev = system.evaluate(state, gradient=True, prev=ev_t)
         else:
             ev = ev_t
         t5 = time.perf_counter()

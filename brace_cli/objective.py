@@ -65,7 +65,6 @@ class Evaluator:
         self.t_solve = 0.0
         self.timing = dict.fromkeys(("assembly", "factor", "solve", "line_search", "newton"), 0.0)
         self._last = None  # (state, key, evaluation) of the last equilibrium
-        self.t_predict = 0.0
 
     # -- evaluations at a state, reused while nothing changed -------------------------------
     def _key(self):
@@ -141,12 +140,10 @@ class Evaluator:
     def predictor(self, state):
         """(state, design, dx/dp) for `predicted_start`, at the equilibrium `state` of the
         current design; None if its exact Hessian is not positive definite."""
-        t0 = time.perf_counter()
         try:
             S = self.sensitivity(state)
         except CholmodNotPositiveDefiniteError:
             S = None
-        self.t_predict += time.perf_counter() - t0
         return None if S is None else (state, self.model.brace_map.p.copy(), S)
 
     def predicted_start(self, predictor, p):
