@@ -36,16 +36,21 @@ test: $(STAMP)
 # mesh -> init-brace -> simulate (initial design) -> optimize (adjoint, and fd baseline) -> report
 OPTS    := $(SUBJECTS:%=$(WORK)/%/opt.h5)
 FDOPTS  := $(SUBJECTS:%=$(WORK)/%/opt_fd.h5)
+WARMOPTS := $(SUBJECTS:%=$(WORK)/%/opt_fdwarm.h5)
+# FD=1: Table 3 against finite differences as in the paper (each perturbed design solved like any
+# design); also a second Table 3 against warm-started finite differences in $(RESULTS)/fd_warm/
 FD      ?= 1
 ifeq ($(FD),1)
 REPORT_INPUTS := $(OPTS) $(FDOPTS)
+WARM_TABLE := $(RESULTS)/fd_warm/timing.csv
 else
 REPORT_INPUTS := $(OPTS)
+WARM_TABLE :=
 endif
 
 EXPORTS := $(SUBJECTS:%=$(RESULTS)/%_brace.stl)
 
-cohort: $(RESULTS)/cobb.csv $(EXPORTS)
+cohort: $(RESULTS)/cobb.csv $(EXPORTS) $(WARM_TABLE)
 	@echo "cohort done: tables and figures in $(RESULTS)/"
 
 $(WORK)/%/mesh.h5: subjects/%.yaml $(PIPELINE) | $(STAMP)
@@ -61,16 +66,22 @@ $(WORK)/%/opt.h5: $(WORK)/%/sim.h5
 	$(BRACE) optimize $< -o $@ --gradient adjoint
 
 $(WORK)/%/opt_fd.h5: $(WORK)/%/sim.h5
-	$(BRACE) optimize $< -o $@ --gradient fd
+	$(BRACE) optimize $< -o $@ --gradient fd --set gradient.fd_solve=fresh
+
+$(WORK)/%/opt_fdwarm.h5: $(WORK)/%/sim.h5
+	$(BRACE) optimize $< -o $@ --gradient fd --set gradient.fd_solve=warm
 
 $(RESULTS)/cobb.csv: $(REPORT_INPUTS)
 	$(BRACE) report $(OPTS) -o $(RESULTS)
+
+$(RESULTS)/fd_warm/timing.csv: $(OPTS) $(WARMOPTS)
+	$(BRACE) report $(OPTS) -o $(RESULTS)/fd_warm --fd-suffix _fdwarm --no-figures
 
 # ParaView trunk and the brace shell for fabrication, per subject
 $(RESULTS)/%_brace.stl: $(WORK)/%/opt.h5
 	$(BRACE) export $< --vtu $(RESULTS)/$*_trunk.vtu --stl $@
 
-.PRECIOUS: $(WORK)/%/mesh.h5 $(WORK)/%/brace.h5 $(WORK)/%/sim.h5 $(WORK)/%/opt.h5 $(WORK)/%/opt_fd.h5
+.PRECIOUS: $(WORK)/%/mesh.h5 $(WORK)/%/brace.h5 $(WORK)/%/sim.h5 $(WORK)/%/opt.h5 $(WORK)/%/opt_fd.h5 $(WORK)/%/opt_fdwarm.h5
 
 # speed-accuracy sweep on one subject (docs/accuracy.md): SWEEP_SUBJECT=S1
 SWEEP_SUBJECT ?= S1

@@ -15,6 +15,9 @@ Issue 7 keys (ratios measured in one run; absolute figures beside them):
 * fd_over_adjoint_K3/K6/K12: `optimize` time with finite-difference gradients / with adjoint
   gradients, same subject (S1, default mesh), same settings, design space of K heights, both
   capped at the same number of L-BFGS iterations (--fd-steps, default 5), both starting cold.
+  FD as in the paper (Eq. 11, `gradient.fd_solve fresh`: each perturbed design is solved the way
+  the optimiser solves any design). fd_warm_over_adjoint_K*: the same with warm FD (each
+  perturbed equilibrium from the base one, reusing its factorisation: the cheapest FD).
 * optimize_wall_s: `brace optimize sim.h5 --gradient adjoint` on S1 at the default settings
   (uncapped), wall time of the CLI process.
 * newton_iter_slope: least-squares slope of log(Newton iteration time) against log(tets) over
@@ -226,9 +229,12 @@ def term_costs(sysm, state, model):
 
 
 def child_optimize(path, method, steps):
-    """`optimize` as the CLI runs it (cold start from rest), capped at `steps` L-BFGS iterations."""
+    """`optimize` as the CLI runs it (cold start from rest), capped at `steps` L-BFGS iterations.
+    method: adjoint, fd (perturbed designs solved fresh, the default) or fdwarm (warm FD)."""
     from brace_cli.objective import Evaluator
     from brace_cli.optimization import optimize
+    fd_solve = "warm" if method == "fdwarm" else "fresh"
+    method = "fd" if method == "fdwarm" else method
     model = _load(path, [f"optimizer.max_iterations={steps}"] if steps else [])
     cfg, b = model.cfg, model.brace
     from brace_cli.errors import BraceError
@@ -237,7 +243,7 @@ def child_optimize(path, method, steps):
     try:
         with clock:
             res = optimize(ev, b["design_initial"], b["design_bounds"], method, cfg["optimizer"],
-                           cfg["gradient"]["fd_eps"], cfg["gradient"]["fd_scheme"])
+                           cfg["gradient"]["fd_eps"], cfg["gradient"]["fd_scheme"], fd_solve=fd_solve)
     except BraceError as exc:  # reported, not hidden: the ratio is then missing
         return {"failed": str(exc), "cpu_s": clock.cpu, "wall_s": clock.wall, "solves": ev.solves,
                 "newton_iterations": ev.newton_iterations}
@@ -335,16 +341,19 @@ def main():
             cli("init-brace", tmp / "mesh_default.h5", "-o", bf, "--set", f"design.n_heights={K}")
             a = child("optimize", bf, "adjoint", args.fd_steps)
             f_ = child("optimize", bf, "fd", args.fd_steps)
-            ok = "failed" not in a and "failed" not in f_
-            out[f"fd_over_adjoint_K{K}"] = f_["cpu_s"] / a["cpu_s"] if ok else None
-            absolute["fd_vs_adjoint"][f"K{K}"] = {"adjoint": a, "fd": f_}
-            if ok:  # the cost of one value-and-gradient, FD over adjoint (the K scaling itself)
-                absolute["fd_vs_adjoint"][f"K{K}"]["per_evaluation_ratio"] = \
-                    (f_["cpu_s"] / f_["evaluations"]) / (a["cpu_s"] / a["evaluations"])
+            w = child("optimize", bf, "fdwarm", args.fd_steps)
+            absolute["fd_vs_adjoint"][f"K{K}"] = {"adjoint": a, "fd": f_, "fd_warm": w}
+            for variant, r in (("fd", f_), ("fd_warm", w)):
+                ok = "failed" not in a and "failed" not in r
+                out[f"{variant}_over_adjoint_K{K}"] = r["cpu_s"] / a["cpu_s"] if ok else None
+                if ok:  # the cost of one value-and-gradient, FD over adjoint (the K scaling itself)
+                    absolute["fd_vs_adjoint"][f"K{K}"][f"{variant}_per_evaluation_ratio"] = \
+                        (r["cpu_s"] / r["evaluations"]) / (a["cpu_s"] / a["evaluations"])
             desc = lambda r: (f"{r['cpu_s']:.1f} s CPU, {r['wall_s']:.1f} wall ({r['evaluations']} evaluations, "  # noqa: E731
                               f"{r['solves']} solves)" if "failed" not in r else f"FAILED after {r['cpu_s']:.1f} s: {r['failed']}")
-            print(f"[{time.perf_counter() - t_all:6.0f} s] K={K:2d}: fd {desc(f_)} / adjoint {desc(a)}"
-                  + (f" = {f_['cpu_s'] / a['cpu_s']:.2f}" if ok else ""), flush=True)
+            ratio = lambda key: f" = {out[key]:.2f}" if out[key] is not None else ""  # noqa: E731
+            print(f"[{time.perf_counter() - t_all:6.0f} s] K={K:2d}: adjoint {desc(a)}; fd (fresh) {desc(f_)}"
+                  f"{ratio(f'fd_over_adjoint_K{K}')}; fd (warm) {desc(w)}{ratio(f'fd_warm_over_adjoint_K{K}')}", flush=True)
     absolute["bench_wall_s"] = time.perf_counter() - t_all
     absolute["machine"] = {"cpus": os.cpu_count(), "loadavg_at_end": list(os.getloadavg())}
     result = dict(out)
@@ -371,10 +380,12 @@ def main():
         "peak_rss_gb_100k": f"{A.get('tets_100k', '-')} tets",
     }
     for K, v in A["fd_vs_adjoint"].items():
-        beside[f"fd_over_adjoint_{K}"] = f"fd {v['fd']['cpu_s']:.1f} s / adjoint {v['adjoint']['cpu_s']:.1f} s CPU " \
-                                        f"({args.fd_steps} L-BFGS iterations each; {v['fd']['solves']} / " \
-                                        f"{v['adjoint']['solves']} equilibria; per evaluation " \
-                                        f"{v.get('per_evaluation_ratio', float('nan')):.2f})"
+        for variant in ("fd", "fd_warm"):
+            r = v[variant]
+            beside[f"{variant}_over_adjoint_{K}"] = (
+                f"{variant} {r['cpu_s']:.1f} s / adjoint {v['adjoint']['cpu_s']:.1f} s CPU (at most {args.fd_steps} "
+                f"L-BFGS iterations each; {r['solves']} / {v['adjoint']['solves']} equilibria; per evaluation "
+                f"{v.get(variant + '_per_evaluation_ratio', float('nan')):.2f})")
     for k, v in out.items():
         val = "-" if v is None else f"{v:.3f}"
         print(f"{k:26s} {val:>9s}   {beside.get(k, '')}   {fmt_goal(k, v)}")

@@ -150,6 +150,7 @@ CHOICES = {
     "design.brace_top": VERTEBRAE,
     "brace.quadrature": ("centroid", "3point"),
     "gradient.fd_scheme": ("forward", "central"),
+    "gradient.fd_solve": ("fresh", "warm"),
 }
 # [lower, upper] pairs that must contain the initial design p0 = (1,..,1, 0,..,0)
 BOUNDS = {

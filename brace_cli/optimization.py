@@ -17,10 +17,11 @@ HISTORY_COLUMNS = ("objective", "cobb_deg", "force_N", "gradient_norm", "seconds
 
 
 class DesignProblem:
-    def __init__(self, evaluator, method="adjoint", fd_eps=1e-4, fd_scheme="forward", progress=None):
+    def __init__(self, evaluator, method="adjoint", fd_eps=1e-4, fd_scheme="forward", fd_solve="fresh",
+                 progress=None):
         self.ev = evaluator
         self.method = method
-        self.eps, self.scheme = float(fd_eps), fd_scheme
+        self.eps, self.scheme, self.fd_solve = float(fd_eps), fd_scheme, fd_solve
         self.progress = progress
         self.evaluations = 0
         self.cache = {}
@@ -48,10 +49,14 @@ class DesignProblem:
                 start = self.ev.predicted_start(self.anchor_predictor, p)
         state, info = self.ev.equilibrium(p, state=start)
         if self.anchor is None:
-            self.anchor = state
-            self.anchor_assign = contact.assign.copy() if contact is not None else None
-            self.anchor_predictor = self.ev.predictor(state)
+            self._set_anchor(state)
         return state
+
+    def _set_anchor(self, state):
+        contact = getattr(self.ev.model, "contact", None)
+        self.anchor = state
+        self.anchor_assign = contact.assign.copy() if contact is not None else None
+        self.anchor_predictor = self.ev.predictor(state)
 
     def value_and_grad(self, p):
         p = np.asarray(p, float)
@@ -92,29 +97,51 @@ class DesignProblem:
         return self.L_max + 1.0, self.last[4]
 
     def fd_gradient(self, p, L0, ends, base_state):
-        """Eq. 11: one extra equilibrium per parameter (two for central differences)."""
+        """Eq. 11: one extra equilibrium per parameter (two for central differences).
+
+        fd_solve "fresh": every perturbed design is solved the way the optimiser solves any
+        design (`_solve`: from the anchor's prediction, with the anchor's contact assignment),
+        so the differences are those of the very function L(p) that L-BFGS-B minimises, and each
+        costs what a design evaluation costs (the paper's baseline). "warm": Newton starts from
+        the base equilibrium and its contact assignment and reuses its factorisation, about a
+        fifth of a fresh solve: the cheapest finite differences this engine can do."""
+        contact = getattr(self.ev.model, "contact", None)
+        base_assign = contact.assign.copy() if contact is not None else None
+        if self.fd_solve == "fresh" and self.anchor is None:  # a one-off gradient (sweep)
+            self._set_anchor(base_state)
+
+        def L_at(q):
+            if self.fd_solve == "fresh":
+                s = self._solve(q)
+            else:
+                if contact is not None:
+                    contact.assign[:] = base_assign
+                s, _ = self.ev.equilibrium(q, state=base_state)
+            return self.ev.objective(s, ends)[0]
+
         g = np.zeros_like(p)
         for i in range(len(p)):
             e = np.zeros_like(p)
             e[i] = self.eps
-            sp_, _ = self.ev.equilibrium(p + e, state=base_state)
-            Lp, _ = self.ev.objective(sp_, ends)
             if self.scheme == "central":
-                sm, _ = self.ev.equilibrium(p - e, state=base_state)
-                Lm, _ = self.ev.objective(sm, ends)
-                g[i] = (Lp - Lm) / (2 * self.eps)
+                g[i] = (L_at(p + e) - L_at(p - e)) / (2 * self.eps)
             else:
-                g[i] = (Lp - L0) / self.eps
+                g[i] = (L_at(p + e) - L0) / self.eps
+        # back to the base equilibrium: design, contact assignment and the evaluation that
+        # total_force()/pressure() read
         self.ev.model.set_design(p)
+        if contact is not None:
+            contact.assign[:] = base_assign
         self.ev.state = base_state
+        self.ev.evaluation(base_state)
         return g
 
 
 def optimize(evaluator, p0, bounds, method="adjoint", options=None, fd_eps=1e-4, fd_scheme="forward",
-             on_step=None):
+             on_step=None, fd_solve="fresh"):
     """Returns dict with p, history rows, message, converged, counts."""
     opt = options or {}
-    prob = DesignProblem(evaluator, method, fd_eps, fd_scheme)
+    prob = DesignProblem(evaluator, method, fd_eps, fd_scheme, fd_solve)
     history = []
     t0 = time.perf_counter()
 

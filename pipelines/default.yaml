@@ -120,3 +120,6 @@ optimizer:
 gradient:
   fd_eps: 1.0e-4               # finite-difference step in design units (scale, m)
   fd_scheme: forward           # forward|central
+  fd_solve: fresh              # fresh: each perturbed design solved like any design (Eq. 11, the
+                               # paper's baseline); warm: from the base equilibrium, reusing its
+                               # factorisation (the cheapest FD; docs/objective.md)

@@ -54,3 +54,39 @@ def test_rejections_are_capped():
 def test_first_design_without_equilibrium_is_an_error():
     with pytest.raises(ConvergenceError):
         DesignProblem(FakeEvaluator()).value_and_grad(np.array([2.0, 0.0]))
+
+
+@pytest.fixture(scope="module")
+def coarse_problem(coarse_s1):
+    import h5py
+    from brace_cli.commands.common import resolve_config
+    from brace_cli.objective import Evaluator
+    from brace_cli.simulation import model_from_file
+    with h5py.File(coarse_s1 / "brace.h5") as f:
+        model = model_from_file(f, resolve_config(None, (), f.attrs["config_yaml"]))
+    ev = Evaluator(model)
+    ev.settings.tolerance_N = 1e-6  # well below the force change of a 1e-5 step
+    return ev
+
+
+@pytest.mark.parametrize("fd_solve", ["fresh", "warm"])
+def test_fd_gradient_matches_adjoint_and_restores_the_base(coarse_problem, fd_solve):
+    """Both FD baselines (Eq. 11, forward) approximate the adjoint gradient at the first design
+    of an optimisation, cost one equilibrium per parameter, and leave the evaluator at the base
+    equilibrium (design, contact assignment, the pressure that is written)."""
+    ev = coarse_problem
+    p = np.asarray(ev.model.brace["design_initial"], float)
+    adj = DesignProblem(ev, "adjoint")
+    L_a, g_a = adj.value_and_grad(p)
+    prob = DesignProblem(ev, "fd", fd_eps=1e-5, fd_solve=fd_solve)
+    n0 = ev.solves
+    L_f, g_f = prob.value_and_grad(p)
+    assert ev.solves - n0 == 1 + len(p)
+    assert abs(L_f - L_a) <= 1e-6 * abs(L_a)
+    err = np.linalg.norm(g_f - g_a) / np.linalg.norm(g_a)
+    assert err <= 2e-3, (err, g_f, g_a)
+    assert np.array_equal(ev.model.brace_map.p, p)
+    assert np.array_equal(ev.model.contact.assign, prob.anchor_assign)  # the base's own
+    pressure = ev.pressure().copy()
+    ev.metrics(prob.last[1])  # re-evaluates the base equilibrium
+    assert np.array_equal(ev.pressure(), pressure)

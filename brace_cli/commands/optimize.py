@@ -39,7 +39,8 @@ def command(input_file, output, method, pipeline, overrides):
 
         g = cfg["gradient"]
         res = optimize(ev, b["design_initial"], b["design_bounds"], method, cfg["optimizer"],
-                       g["fd_eps"], g["fd_scheme"], on_step=on_step)
+                       g["fd_eps"], g["fd_scheme"], on_step=on_step,
+                       fd_solve=g["fd_solve"])
         p, state, metrics, L, grad = res["last"]
         metrics["newton_iterations"] = ev.info.iterations
         metrics["residual_N"] = ev.info.residual_N
@@ -57,5 +58,6 @@ def command(input_file, output, method, pipeline, overrides):
             tg.attrs["optimize_s"], tg.attrs["equilibrium_s"] = res["wall_s"], ev.t_solve
             for k, v in (("gradient", method), ("steps", res["steps"]), ("evaluations", res["evaluations"]),
                          ("solves", res["solves"]), ("wall_s", res["wall_s"]), ("converged", res["converged"]),
-                         ("message", res["message"]), ("newton_iterations_total", ev.newton_iterations)):
+                         ("message", res["message"]), ("newton_iterations_total", ev.newton_iterations),
+                         ("fd_solve", g["fd_solve"] if method == "fd" else "")):
                 o.attrs[k] = v

@@ -149,7 +149,7 @@ def _evaluate(model, cfg, p, tol, method):
             _, grad = ev.gradient(state, m["_ends"])
         else:
             L, _ = ev.objective(state, m["_ends"])
-            grad = DesignProblem(ev, "fd", g["fd_eps"], g["fd_scheme"]).fd_gradient(p, L, m["_ends"], state)
+            grad = DesignProblem(ev, "fd", g["fd_eps"], g["fd_scheme"], g["fd_solve"]).fd_gradient(p, L, m["_ends"], state)
         converged = True
     except ConvergenceError as exc:  # recorded as a row: that is the trade being measured
         log.warning("tolerance %g, %s: %s", tol, method, exc)
