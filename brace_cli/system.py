@@ -60,6 +60,11 @@ class Layout:
         self.node_dof[self.node_free] = start + 3 * np.arange(self.node_free.sum())
         self.n = start + 3 * int(self.node_free.sum())
 
+    def groups(self):
+        """First DoF of each DoF group (the brace, each free bone, each free node), ascending."""
+        return np.concatenate([[0] if self.n_brace else [], self.bone_dof[self.bone_free],
+                               self.node_dof[self.node_free]]).astype(np.int64)
+
     def apply(self, state, dx, node_bone, node_local):
         """State after the step dx (incremental chart for bone rotations)."""
         s = state.copy()
@@ -201,18 +206,127 @@ class Quantities:
         return self.update(state).Y
 
 
+def unique_sorted(keys):
+    """np.unique of a 1-D integer array (sorted distinct values) by one sort: numpy's default
+    hash-based unique is ~15x slower on the million-entry, mostly distinct keys here."""
+    s = np.sort(np.asarray(keys).ravel())
+    if len(s) < 2:
+        return s
+    return s[np.concatenate([[True], s[1:] != s[:-1]])]
+
+
 class Pattern:
     """Fixed CSC sparsity pattern over the DoFs, with vectorised (row, col) -> data index."""
 
     def __init__(self, n, rows, cols):
         self.n = n
-        keys = np.unique(np.asarray(cols, np.int64) * n + np.asarray(rows, np.int64))
-        self.keys = keys
+        self._set(unique_sorted(np.asarray(cols, np.int64) * n + np.asarray(rows, np.int64)))
+
+    def _set(self, keys):
+        n = self.n
+        self._keys = keys
         self.nnz = len(keys)
         cols_s, rows_s = keys // n, keys % n
         self.indptr = np.concatenate([[0], np.cumsum(np.bincount(cols_s, minlength=n))]).astype(np.int64)
         self.indices = rows_s.astype(np.int32)
         self.trash = self.nnz  # scatter target for padded (-1) slots
+
+    @property
+    def keys(self):
+        """col * n + row of every entry, ascending (the data order)."""
+        if self._keys is None:
+            cols = np.repeat(np.arange(self.n, dtype=np.int64), np.diff(self.indptr))
+            self._keys = cols * self.n + self.indices
+        return self._keys
+
+    @classmethod
+    def from_blocks(cls, n, starts, segments):
+        """(pattern, positions): the pattern of the entries of `segments` [(rows, cols), each
+        (m,k)], and `locate(rows, cols)` of each segment — the same as `Pattern(n, all rows,
+        all cols)` and its `locate`, bit for bit.
+
+        `starts` partitions the DoFs into contiguous groups (ascending first DoFs: the brace,
+        each free bone, each free node); when every group has at most 8 DoFs and the k entries
+        of each row m of a segment lie in one (row group, column group) pair, the structure is
+        found per group pair (a bitmask of its ≤ 8×8 entries) and expanded arithmetically: no
+        DoF-level sort or search. Otherwise the general construction is used.
+        """
+        segs = [(np.asarray(r, np.int64), np.asarray(c, np.int64)) for r, c in segments]
+        starts = np.asarray(starts, np.int64)
+        size = np.diff(np.append(starts, n))
+        ok = n > 0 and len(starts) > 0 and starts[0] == 0 and np.all(size > 0) and size.max() <= 8
+        ng = len(starts)
+        if ok:
+            G = int(size.max())
+            gid = np.repeat(np.arange(ng), size)
+            off = np.arange(n) - starts[gid]
+            keys, masks = [], []
+            for r, c in segs:
+                if r.shape != c.shape or r.ndim != 2:
+                    ok = False
+                    break
+                if r.size == 0:
+                    keys.append(np.zeros(0, np.int64))
+                    masks.append(np.zeros(0, np.uint64))
+                    continue
+                if min(r.min(), c.min()) < 0 or max(r.max(), c.max()) >= n:
+                    ok = False
+                    break
+                ga, gb = gid[r[:, 0]], gid[c[:, 0]]
+                if not (np.all(gid[r] == ga[:, None]) and np.all(gid[c] == gb[:, None])):
+                    ok = False
+                    break
+                keys.append(gb * ng + ga)  # column group major: the CSC order
+                bit = (off[r] * G + off[c]).astype(np.uint64)
+                masks.append(np.bitwise_or.reduce(np.left_shift(np.uint64(1), bit), axis=1))
+        if not ok:
+            P = cls(n, np.concatenate([r.ravel() for r, _ in segs]), np.concatenate([c.ravel() for _, c in segs]))
+            return P, [P.locate(r, c) for r, c in segs]
+        K, M = np.concatenate(keys), np.concatenate(masks)
+        order = np.argsort(K, kind="stable")
+        Ks = K[order]
+        first = np.concatenate([[True], Ks[1:] != Ks[:-1]])
+        inv = np.empty(len(K), np.int64)
+        inv[order] = np.cumsum(first) - 1                      # group pair of every segment row
+        mask = np.bitwise_or.reduceat(M[order], np.flatnonzero(first))
+        gb, ga = Ks[first] // ng, Ks[first] % ng
+        npair = len(mask)
+        # per entry (i, k) of the G x G block: which pairs have it, and its rank in its column
+        bit = [[((mask >> np.uint64(i * G + k)) & np.uint64(1)).astype(bool) for k in range(G)] for i in range(G)]
+        rank = np.zeros((npair, G, G), np.int64)
+        for i in range(1, G):
+            rank[:, i] = rank[:, i - 1] + np.array(bit[i - 1]).T
+        cnt = rank[:, -1] + np.array(bit[-1]).T                # entries per column offset (p, G)
+        # entries above a pair's block in its columns: the earlier pairs of the same column group
+        C = np.cumsum(cnt, axis=0)
+        run = np.maximum.accumulate(np.where(np.concatenate([[True], gb[1:] != gb[:-1]]), np.arange(npair), 0))
+        above = C - cnt - (C[run] - cnt[run])
+        colj = starts[gb][:, None] + np.arange(G)
+        valid = np.arange(G) < size[gb][:, None]
+        counts = np.bincount(colj[valid], cnt[valid], minlength=n)
+        P = cls.__new__(cls)
+        P.n = n
+        P._keys = None
+        P.indptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        P.nnz = int(P.indptr[-1])
+        P.trash = P.nnz
+        base = P.indptr[np.minimum(colj, n)] + above            # (p, col off) -> first slot
+        indices = np.empty(P.nnz, np.int32)
+        row0 = starts[ga]
+        for k in range(G):
+            bk = base[:, k]
+            for i in range(G):
+                sel = np.flatnonzero(bit[i][k])
+                indices[bk[sel] + rank[sel, i, k]] = row0[sel] + i
+        P.indices = indices
+        base, rank = base.ravel(), rank.ravel()
+        positions, s0 = [], 0
+        for r, c in segs:
+            pe = inv[s0:s0 + len(r)][:, None]
+            s0 += len(r)
+            oc = off[c]
+            positions.append(base[pe * G + oc] + rank[(pe * G + off[r]) * G + oc])
+        return P, positions
 
     def locate(self, rows, cols):
         rows = np.asarray(rows, np.int64)
@@ -289,8 +403,8 @@ class _Plan:
 
     slots: the non-brace slots; pa, pb: the slot pairs (a ≤ b, indices into slots) whose blocks
     are summed; flat (ne,P,3,3) int64: index into the pair data (pair * 9 + 3i + k, or 3k + i
-    when the element's quantity order is the reverse of the pair's; the trash index for pairs
-    with a constant quantity); bslots: brace slots.
+    when the element's quantity order is the reverse of the pair's; the trash block (9 npairs
+    + 3i + k or 3k + i) for pairs with a constant quantity); bslots: brace slots.
     """
 
     def __init__(self, slots, bslots, pa, pb, flat):
@@ -321,7 +435,7 @@ class Assembler:
                 qa, qb = a[:, ia].ravel(), a[:, ib].ravel()
                 keep = (qa >= 0) & (qb >= 0)
                 keys.append(np.minimum(qa, qb)[keep] * nq + np.maximum(qa, qb)[keep])
-        self.pair_keys = np.unique(np.concatenate(keys)) if keys else np.zeros(0, np.int64)
+        self.pair_keys = unique_sorted(np.concatenate(keys)) if keys else np.zeros(0, np.int64)
         qa, qb = self.pair_keys // nq, self.pair_keys % nq
         self.npairs = len(self.pair_keys)
         self.trash = 9 * self.npairs
@@ -353,26 +467,23 @@ class Assembler:
         if nb:
             blocks.append((np.arange(nb)[None], np.arange(nb)[None], False))
         # -- the pattern: every block above, each bone's 6 x 6 block, the diagonal ------------
-        rows, cols = [np.arange(n)], [np.arange(n)]
         entries = [(np.repeat(r, c.shape[1], axis=1), np.tile(c, (1, r.shape[1])))[::-1 if mirrored else 1]
                    for r, c, mirrored in blocks]
-        for r, c in entries:
-            rows.append(r.ravel())
-            cols.append(c.ravel())
         blk = b[:, None] + np.arange(6)
-        rows.append(np.repeat(blk, 6, axis=1).ravel())
-        cols.append(np.tile(blk, (1, 6)).ravel())
+        extra = [(np.arange(n)[:, None], np.arange(n)[:, None]),
+                 (np.repeat(blk, 6, axis=1), np.tile(blk, (1, 6)))]
         if nb:  # brace DoFs couple to everything they may touch: dense rows and columns
-            rows += [np.repeat(np.arange(nb), n), np.tile(np.arange(n), nb)]
-            cols += [np.tile(np.arange(n), nb), np.repeat(np.arange(nb), n)]
-        self.pattern = Pattern(n, np.concatenate(rows), np.concatenate(cols))
-        P = self.pattern
-        self.targets = np.concatenate([P.locate(r, c).ravel() for r, c in entries])
+            bd = np.broadcast_to(np.arange(nb), (n, nb))
+            col = np.broadcast_to(np.arange(n)[:, None], (n, nb))
+            extra += [(bd, col), (col, bd)]
+        self.pattern, pos = Pattern.from_blocks(n, L.groups(), entries + extra)
+        self.targets = np.concatenate([p.ravel() for p in pos[:len(entries)]])
         self.plans = {}
 
     # -- plans: element slots -> pair data ----------------------------------------------------
-    def _flat(self, qa, qb):
-        """Pair-data indices (…,3,3) of the blocks (qa, qb) (any shape); trash for constants."""
+    def _flat(self, qa, qb, component_major=False):
+        """Pair-data indices (…,3,3) of the blocks (qa, qb) (any shape), or (3,3,…) if
+        `component_major`; the trash block for pairs with a constant quantity."""
         Q = self.S.Q
         lo, hi = np.minimum(qa, qb), np.maximum(qa, qb)
         keys = lo.astype(np.int64) * self.nq + hi
@@ -381,10 +492,17 @@ class Assembler:
         found = (self.pair_keys[pos] == keys) if self.npairs else np.zeros(keys.shape, bool)
         if not np.all(found | const):
             raise RuntimeError("element pair outside the fixed sparsity pattern (assembly bug)")
-        ik = 3 * np.arange(3)[:, None] + np.arange(3)          # 3i + k
-        rev = (qa > qb)[..., None, None]                       # block stored transposed
-        flat = pos[..., None, None] * 9 + np.where(rev, ik.T, ik)
-        return np.where(const[..., None, None], self.trash, flat)
+        pos *= 9
+        pos[const] = self.trash
+        rev2 = 2 * (qa > qb)                                   # block stored transposed
+        # entry (i, k) of the block: pair * 9 + 3i + k, or 3k + i = 3i + k + 2 (k − i) if reversed
+        out = np.empty((3, 3) + pos.shape, np.int64)
+        for i in range(3):
+            for k in range(3):
+                np.add(pos, 3 * i + k, out=out[i, k])
+                if k != i:
+                    out[i, k] += rev2 * (k - i)
+        return out if component_major else np.ascontiguousarray(np.moveaxis(out, (0, 1), (-2, -1)))
 
     def plan(self, Q, key, pairs=None, component_major=False):
         """Plan for elements Q (ne,k); `pairs` = (a, b) slot pairs of Blocks input (else all a ≤ b);
@@ -397,16 +515,21 @@ class Assembler:
         if np.any(isb[:, slots]):
             raise RuntimeError("a brace quantity shares an element slot with other quantities")
         pa, pb = pairs if pairs is not None else np.triu_indices(len(slots))
-        tissue = self.plans.get("tissue")
+        tissue, cm = self.plans.get("tissue"), None
         if isinstance(key, tuple) and key[0] == "tets" and tissue is not None \
                 and np.array_equal(pa, tissue.pa) and np.array_equal(pb, tissue.pb):
             flat = tissue.flat[key[1]]  # the non-brace slots are these tissue tets' nodes, in order
         else:
             Qs = Q[:, slots]
-            flat = self._flat(Qs[:, pa], Qs[:, pb])
+            if component_major:  # both orders of the same indices, one computed
+                cm = self._flat(Qs[:, pa], Qs[:, pb], component_major=True)
+                flat = np.moveaxis(cm, (0, 1), (-2, -1))
+            else:
+                flat = self._flat(Qs[:, pa], Qs[:, pb])
         plan = _Plan(slots, bslots, pa, pb, flat)
         if component_major:
-            plan.flat_cm = np.ascontiguousarray(np.moveaxis(flat, (2, 3), (0, 1))).ravel()
+            plan.flat_cm = (cm if cm is not None else
+                            np.ascontiguousarray(np.moveaxis(flat, (2, 3), (0, 1)))).ravel()
         if isinstance(key, str):
             self.plans[key] = plan
         return plan
@@ -457,11 +580,11 @@ class Assembler:
     def finish(self, acc, frame, bone_geo, brace_geo):
         """CSC Hessian from the accumulated pair data, brace rows and geometric blocks."""
         Q = self.S.Q
-        size = 9 * self.npairs + 1
+        size = 9 * self.npairs + 9  # and the trash block
         pdata = np.zeros(size)
         for flat, vals in acc["pairs"]:
             pdata += np.bincount(flat, vals, minlength=size)
-        Pq = pdata[:-1].reshape(self.npairs, 3, 3)
+        Pq = pdata[:-9].reshape(self.npairs, 3, 3)
         S, delta = frame.skew(), Q.bone_delta
         vals = []
         for g, i in self.groups.items():

@@ -79,3 +79,71 @@ def test_newton_converges_quadratically(model):
     tail = r[-4:]
     assert tail[-1] < 1e-3 * tail[-3], r
     assert state.t[2, 0] > 0  # the load pushes B toward +x
+
+
+def _pattern_inputs(monkeypatch, build):
+    """The (n, groups, segments) every Assembler passed to Pattern.from_blocks while `build` ran."""
+    from brace_cli import system as S
+    seen, orig = [], S.Pattern.from_blocks.__func__
+
+    def spy(cls, n, starts, segments):
+        seen.append((n, starts, segments))
+        return orig(cls, n, starts, segments)
+    monkeypatch.setattr(S.Pattern, "from_blocks", classmethod(spy))
+    build()
+    monkeypatch.undo()
+    return seen
+
+
+def _assert_same_as_general(n, starts, segments):
+    """The group-pair construction gives the general one's pattern and positions, bit for bit."""
+    from brace_cli.system import Pattern
+    P, pos = Pattern.from_blocks(n, starts, segments)
+    Pg = Pattern(n, np.concatenate([np.ravel(r) for r, _ in segments]),
+                 np.concatenate([np.ravel(c) for _, c in segments]))
+    assert P.nnz == Pg.nnz and P.indptr.dtype == Pg.indptr.dtype and P.indices.dtype == Pg.indices.dtype
+    assert np.array_equal(P.indptr, Pg.indptr) and np.array_equal(P.indices, Pg.indices)
+    assert np.array_equal(P.keys, Pg.keys)
+    for (r, c), p in zip(segments, pos):
+        assert np.array_equal(p, Pg.locate(r, c))
+
+
+def test_block_pattern_equals_general_toy(model, monkeypatch):
+    """Bones (6-DoF groups, their θθ sub-blocks) and free nodes."""
+    for args in _pattern_inputs(monkeypatch, lambda: Model(toy_trunk(), toy_config())):
+        _assert_same_as_general(*args)
+
+
+def test_block_pattern_equals_general_braced(coarse_s1, monkeypatch):
+    """The braced trunk: the brace's dense rows, bones, contact layer."""
+    from brace_cli.commands.common import resolve_config, stored_config
+    from brace_cli.simulation import model_from_file
+    from brace_cli.stagefile import open_stage
+
+    def build():
+        with open_stage(coarse_s1 / "brace.h5", ("brace",)) as f:
+            model_from_file(f, resolve_config(None, (), *stored_config(f)))
+    seen = _pattern_inputs(monkeypatch, build)
+    assert seen and seen[0][0] > 7
+    for args in seen:
+        _assert_same_as_general(*args)
+
+
+def test_block_pattern_partial_blocks_and_fallback():
+    """Partial group blocks (a lone diagonal, one entry), empty segments, and inputs outside the
+    group structure (a row crossing groups: the general construction) give the general result."""
+    from brace_cli.system import Pattern
+    starts = np.array([0, 7, 13, 16, 19])   # brace 7, a bone 6, three nodes
+    n = 22
+    rng = np.random.default_rng(0)
+    segs = [(np.arange(n)[:, None], np.arange(n)[:, None]),               # the diagonal
+            (np.array([[8, 8, 9, 9]]), np.array([[10, 11, 10, 11]])),     # part of the bone block
+            (np.array([[14]]), np.array([[20]])), (np.array([[20]]), np.array([[14]])),
+            (np.zeros((0, 9), int), np.zeros((0, 9), int)),
+            (np.broadcast_to(np.arange(7), (n, 7)), np.broadcast_to(np.arange(n)[:, None], (n, 7)))]
+    r = rng.integers(0, 3, (5, 1)) * 3 + 13 + np.repeat(np.arange(3), 3)
+    c = rng.integers(0, 3, (5, 1)) * 3 + 13 + np.tile(np.arange(3), 3)
+    segs.append((r, c))
+    _assert_same_as_general(n, starts, segs)
+    crossing = segs + [(np.array([[6, 7]]), np.array([[15, 15]]))]
+    _assert_same_as_general(n, starts, crossing)
