@@ -30,6 +30,11 @@ class SolverSettings:
     reuse_factor_below_N: float = 1.0
     inner_rtol: float = 1e-9
     inner_max_iterations: int = 8
+    # watchdog (Chamberlain et al. 1982): a full Newton step whose energy is defined is taken
+    # even if W rises, provided the next step brings W below the full step's Armijo bound from
+    # the point before it; otherwise Newton goes back there and backtracks as usual. Only in
+    # solves whose energy is fixed (no `refresh`: contact re-assignment changes W between steps)
+    watchdog: bool = True
 
     @classmethod
     def from_config(cls, cfg):
@@ -121,6 +126,32 @@ def _pcg(A, b, M, rtol, max_iterations):
     return (x if np.linalg.norm(r) <= rtol * nb else None), max_iterations
 
 
+def _line_search(system, state, dx, E0, slope, r, s, relax, alpha=1.0):
+    """Backtracking (halving) from `alpha` until W satisfies Armijo's sufficient decrease:
+    (trial state, its energy-only evaluation, alpha, trials), or (None, None, alpha, trials).
+
+    `relax`: the full step is taken whenever its energy is defined, even if W rises (the
+    watchdog, Chamberlain et al. 1982: `solve` checks it one step later). Near equilibrium,
+    where energy differences drown in round-off, a step that keeps W to machine precision and
+    reduces the residual is accepted (marked ``accepted``)."""
+    trials = 0
+    for _ in range(s.max_halvings):
+        trial = system.apply(state, alpha * dx)
+        ev_t = system.evaluate(trial, gradient=False)  # energy only
+        trials += 1
+        Et = ev_t["energy"]
+        if np.isfinite(Et):
+            if Et <= E0 + s.armijo * alpha * slope or (relax and alpha == 1.0):
+                return trial, ev_t, alpha, trials
+            if abs(Et - E0) <= 1e-12 * max(abs(E0), 1.0):
+                ev_t = system.evaluate(trial, gradient=True, prev=ev_t)
+                if np.max(np.abs(ev_t["grad"])) < r:
+                    ev_t["accepted"] = True
+                    return trial, ev_t, alpha, trials
+        alpha *= 0.5
+    return None, None, alpha, trials
+
+
 def solve(system, state, settings=None, factorizer=None, label="equilibrium", refresh=None):
     """Static equilibrium from `state`. Returns (state, SolveInfo); raises ConvergenceError.
 
@@ -143,6 +174,7 @@ def solve(system, state, settings=None, factorizer=None, label="equilibrium", re
     if not np.isfinite(ev["energy"]):
         raise ConvergenceError(f"{label}: the starting state has an undefined energy (inverted element)")
     cg_failed = False
+    watch = None  # (state, ev, dx, E0, bound) before a relaxed step, while it is on probation
     for it in range(s.max_iterations + 1):
         g = ev["grad"]
         r = float(np.max(np.abs(g))) if g.size else 0.0
@@ -193,26 +225,26 @@ def solve(system, state, settings=None, factorizer=None, label="equilibrium", re
             info.factorizations += 1
             slope = float(g @ dx)
             exact = False
-        alpha, E0 = 1.0, ev["energy"]
-        trials = 0
-        for _ in range(s.max_halvings):
-            trial = system.apply(state, alpha * dx)
-            ev_t = system.evaluate(trial, gradient=False)  # energy only
-            trials += 1
-            Et = ev_t["energy"]
-            if np.isfinite(Et):
-                if Et <= E0 + s.armijo * alpha * slope:
-                    break
-                # near equilibrium energy differences drown in round-off: accept a step that
-                # reduces the residual while the energy is unchanged to machine precision
-                if abs(Et - E0) <= 1e-12 * max(abs(E0), 1.0):
-                    ev_t = system.evaluate(trial, gradient=True, prev=ev_t)
-                    if np.max(np.abs(ev_t["grad"])) < r:
-                        break
-            alpha *= 0.5
-        else:
+        E0 = ev["energy"]
+        trial, ev_t, alpha, trials = _line_search(system, state, dx, E0, slope, r, s,
+                                                  relax=s.watchdog and refresh is None and watch is None)
+        if watch is not None and (ev_t is None or ev_t["energy"] > watch[4]):
+            # the step after a relaxed one did not bring W below the checkpoint's sufficient
+            # decrease: back to the checkpoint, and the usual backtracking from α = 1/2 there
+            state, ev, dx, E0, _ = watch
+            slope = float(ev["grad"] @ dx)
+            log.debug("newton %s it %2d  relaxed step rejected: back to the checkpoint", label, it)
+            trial, ev_t, alpha, n_t = _line_search(system, state, dx, E0, slope, float(np.max(np.abs(ev["grad"]))),
+                                                   s, relax=False, alpha=0.5)
+            trials += n_t
+            watch = None
+        elif watch is not None:
+            watch = None  # the relaxed step paid off
+        if ev_t is None:
             raise ConvergenceError(f"{label}: line search failed at iteration {it} "
                                    f"(residual {r:.3g} N)")
+        if alpha == 1.0 and not ev_t["energy"] <= E0 + s.armijo * slope and not ev_t.get("accepted"):
+            watch = (state, ev, dx, E0, E0 + s.armijo * slope)  # a relaxed (watchdog) step
         state = trial
         t4 = time.perf_counter()
         refreshed = refresh is not None and refresh(state, r)
