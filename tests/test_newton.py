@@ -1,0 +1,70 @@
+"""newton.solve's line search on a small synthetic energy (no anatomy)."""
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from brace_cli.newton import SolverSettings, solve
+
+
+class Separable:
+    """W(x) = Σ f(x_i), f(x) = sqrt(1 + x²) − 1: Newton's full step maps x to −x³, so from
+    |x| > 1 it overshoots and W rises. `accepted`: the states whose gradient was evaluated
+    (the start and every accepted step); `trials`: every state evaluated."""
+
+    def __init__(self):
+        self.factorizer, self.accepted, self.trials = None, [], []
+
+    def evaluate(self, x, gradient=True, prev=None, **_):
+        self.trials.append(float(x[0]))
+        out = {"energy": float(np.sum(np.sqrt(1 + x * x) - 1)), "state": x}
+        if gradient:
+            self.accepted.append(float(x[0]))
+            out["grad"] = x / np.sqrt(1 + x * x)
+        return out
+
+    def hessian(self, ev, project=True):
+        return sp.csc_matrix(sp.diags((1 + ev["state"] ** 2) ** -1.5))
+
+    def apply(self, x, dx):
+        return x + dx
+
+
+def energy(x):
+    return float(np.sqrt(1 + x * x) - 1)
+
+
+SETTINGS = dict(tolerance_N=1e-10, reuse_factor_below_N=0.0)
+
+
+def test_relaxed_step_that_does_not_pay_off_is_undone():
+    """From 1.5 the full step (to −3.375) raises W and is taken on probation; the next step
+    (backtracked to 1.85…) stays above the checkpoint's Armijo bound, so Newton goes back to
+    1.5 and halves there (to −0.9375)."""
+    sysm = Separable()
+    x, info = solve(sysm, np.array([1.5]), SolverSettings(**SETTINGS))
+    assert info.converged and abs(x[0]) < 1e-9
+    a = sysm.accepted
+    assert a[:3] == pytest.approx([1.5, -3.375, -0.9375]), a
+    assert any(t > 1.5 and energy(t) > energy(1.5) for t in sysm.trials)   # the follow-up, rejected
+
+
+def test_relaxed_step_that_pays_off_is_kept():
+    """From 2 the full step (to −8) raises W; the next step's own search reaches 0.125, below
+    the bound: kept. From 0.9 the full step lowers W anyway (ordinary Newton)."""
+    sysm = Separable()
+    x, info = solve(sysm, np.array([2.0]), SolverSettings(**SETTINGS))
+    assert info.converged and abs(x[0]) < 1e-9 and sysm.accepted[:3] == [2.0, -8.0, 0.125]
+    x, info = solve(Separable(), np.array([0.9]), SolverSettings(**SETTINGS))
+    assert info.converged and abs(x[0]) < 1e-9
+
+
+@pytest.mark.parametrize("case", ["refresh", "disabled"])
+def test_monotone_with_refresh_or_when_disabled(case):
+    """With a `refresh` (the energy may change between steps) or watchdog=False every accepted
+    step lowers W."""
+    kw = {"refresh": lambda s, r: False} if case == "refresh" else {}
+    sysm = Separable()
+    x, info = solve(sysm, np.array([2.0]), SolverSettings(**SETTINGS, watchdog=case != "disabled"), **kw)
+    assert info.converged and abs(x[0]) < 1e-9
+    E = [energy(v) for v in sysm.accepted]
+    assert all(b < a for a, b in zip(E[:-1], E[1:]) if a > 0), sysm.accepted
