@@ -98,32 +98,53 @@ class Factorizer:
         return self.factor(A)(b)
 
 
-def _pcg(A, b, M, rtol, max_iterations):
+def _dot(a, b):
+    """a · b of 1-D arrays without BLAS. numpy's BLAS and CHOLMOD's are two OpenBLAS
+    instances with their own threads; a threaded BLAS ddot leaves its workers spinning for a
+    while, taking the cores from CHOLMOD's next triangular solve (measured: 8 CG iterations at
+    50k tets 0.77 s with BLAS dots, 0.1 s without, 2 cores)."""
+    return float(np.einsum("i,i->", a, b))
+
+
+def _norm(a):
+    return float(np.sqrt(_dot(a, a)))
+
+
+def _pcg(A, b, M, rtol, max_iterations, slack=1e3):
     """Preconditioned conjugate gradients (preconditioner solve M(r)): (x, iterations), x None
-    if not converged or A shows non-positive curvature."""
-    nb = float(np.linalg.norm(b))
+    if not converged or A shows non-positive curvature.
+
+    A try that cannot succeed is cut short: from the second iteration on, if the mean residual
+    reduction so far, kept up to `max_iterations`, would still leave the residual `slack` times
+    above the target, CG gives up (a stale factor far from A stalls at ~1e-3 after a fast
+    start; near equilibrium each iteration gains ~10x)."""
+    nb = _norm(b)
     if nb == 0.0:
         return np.zeros_like(b), 0
     x = M(b)
     r = b - A @ x
     z = M(r)
     p = z.copy()
-    rz = float(r @ z)
+    rz = _dot(r, z)
+    r0 = _norm(r)
     for k in range(max_iterations):
-        if np.linalg.norm(r) <= rtol * nb:
+        rn = _norm(r)
+        if rn <= rtol * nb:
             return x, k
+        if k >= 2 and rn * (rn / r0) ** ((max_iterations - k) / k) > slack * rtol * nb:
+            return None, k
         Ap = A @ p
-        pAp = float(p @ Ap)
+        pAp = _dot(p, Ap)
         if not pAp > 0:
             return None, k
         a = rz / pAp
         x += a * p
         r -= a * Ap
         z = M(r)
-        rz_new = float(r @ z)
+        rz_new = _dot(r, z)
         p = z + (rz_new / rz) * p
         rz = rz_new
-    return (x if np.linalg.norm(r) <= rtol * nb else None), max_iterations
+    return (x if _norm(r) <= rtol * nb else None), max_iterations
 
 
 def _line_search(system, state, dx, E0, slope, r, s, relax, alpha=1.0):
@@ -173,7 +194,7 @@ def solve(system, state, settings=None, factorizer=None, label="equilibrium", re
     ev = system.evaluate(state, gradient=True)
     if not np.isfinite(ev["energy"]):
         raise ConvergenceError(f"{label}: the starting state has an undefined energy (inverted element)")
-    cg_failed = False
+    r_failed = np.inf  # residual at the last failed CG try
     watch = None  # (state, ev, dx, E0, bound) before a relaxed step, while it is on probation
     for it in range(s.max_iterations + 1):
         g = ev["grad"]
@@ -191,15 +212,15 @@ def solve(system, state, settings=None, factorizer=None, label="equilibrium", re
         t1 = time.perf_counter()
         linear = "factor"
         try:
-            if exact and r < s.reuse_factor_below_N and fac.valid and not cg_failed:
+            if exact and r < s.reuse_factor_below_N and fac.valid and r < 0.1 * r_failed:
                 # near equilibrium H changes little between iterations (and between contact
                 # re-assignment passes): CG on H with the last factor as preconditioner
                 # converges in a few back-substitutions, and factorises only if it does not
                 dx = -fac.solve_near(H, g, s.inner_rtol, s.inner_max_iterations)
                 info.factorizations += fac.factored
-                # a failed try costs more than a factorisation: once one fails in this solve
-                # (H drifting away from the factor, e.g. large strains), factorise directly
-                cg_failed = bool(fac.factored)
+                # after a failed try (H drifting away from the factor, e.g. large strains)
+                # factorise directly until the residual has dropped tenfold (the quadratic phase)
+                r_failed = r if fac.factored else r_failed
                 linear = "factor" if fac.factored else f"cg {fac.iterations}"
                 t2 = time.perf_counter()
             else:
@@ -218,12 +239,12 @@ def solve(system, state, settings=None, factorizer=None, label="equilibrium", re
             t2 = time.perf_counter()
             dx = -F(g)
         t3 = time.perf_counter()
-        slope = float(g @ dx)
+        slope = _dot(g, dx)
         if slope >= 0 and exact:  # exact Hessian gave no descent: fall back to projection
             H = system.hessian(ev, project=True)
             dx = -fac.factor(H)(g)
             info.factorizations += 1
-            slope = float(g @ dx)
+            slope = _dot(g, dx)
             exact = False
         E0 = ev["energy"]
         trial, ev_t, alpha, trials = _line_search(system, state, dx, E0, slope, r, s,
@@ -232,7 +253,7 @@ def solve(system, state, settings=None, factorizer=None, label="equilibrium", re
             # the step after a relaxed one did not bring W below the checkpoint's sufficient
             # decrease: back to the checkpoint, and the usual backtracking from α = 1/2 there
             state, ev, dx, E0, _ = watch
-            slope = float(ev["grad"] @ dx)
+            slope = _dot(ev["grad"], dx)
             log.debug("newton %s it %2d  relaxed step rejected: back to the checkpoint", label, it)
             trial, ev_t, alpha, n_t = _line_search(system, state, dx, E0, slope, float(np.max(np.abs(ev["grad"]))),
                                                    s, relax=False, alpha=0.5)
