@@ -68,3 +68,21 @@ def test_monotone_with_refresh_or_when_disabled(case):
     assert info.converged and abs(x[0]) < 1e-9
     E = [energy(v) for v in sysm.accepted]
     assert all(b < a for a, b in zip(E[:-1], E[1:]) if a > 0), sysm.accepted
+
+
+def test_pcg_gives_up_early_when_it_cannot_converge():
+    """A preconditioner far from A (the identity for a spread spectrum) is abandoned after a
+    few iterations; a close one (A's own factor, slightly perturbed A) converges."""
+    from sksparse.cholmod import analyze
+
+    from brace_cli.newton import _pcg
+    rng = np.random.default_rng(0)
+    n = 400
+    A = sp.csc_matrix(sp.diags(np.geomspace(1.0, 1e4, n)))
+    b = rng.normal(size=n)
+    x, k = _pcg(A, b, lambda r: r.copy(), 1e-9, 8)
+    assert x is None and k <= 3
+    F = analyze(A, mode="supernodal").cholesky(A)
+    A2 = sp.csc_matrix(sp.diags(np.geomspace(1.0, 1e4, n) * (1 + 0.05 * rng.random(n))))
+    x, k = _pcg(A2, b, F, 1e-9, 8)
+    assert x is not None and np.linalg.norm(A2 @ x - b) <= 1e-9 * np.linalg.norm(b)
