@@ -4,7 +4,10 @@ The Hessian has a fixed sparsity pattern, so CHOLMOD's symbolic analysis is done
 System and every iteration is only a numeric refactorisation. Far from equilibrium the
 element Hessians are projected to PSD (a descent direction is guaranteed); once the residual
 is below `exact_below_N` the exact Hessian is used, for quadratic convergence. Steps that
-produce an undefined energy (an inverted element) are rejected by the line search.
+produce an undefined energy (an inverted element) are rejected by the line search. In solves
+whose energy is fixed (no contact re-assignment) a full step may raise W once on probation
+(the watchdog, `SolverSettings.watchdog`): from rest under a large load the full Newton step
+overshoots in W yet converges in fewer iterations than the halved one.
 """
 import logging
 import time

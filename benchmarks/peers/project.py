@@ -1,6 +1,7 @@
 """This project's engine on the shared problem: its tissue term, its System assembly into the
 fixed CSC pattern, and brace_cli.newton.solve (CHOLMOD, one symbolic analysis per System,
-Armijo backtracking on W, exact Hessian below solver.exact_hessian_below_N).
+Armijo backtracking on W with a watchdog: a full step may raise W once, checked one step
+later; exact Hessian below solver.exact_hessian_below_N).
 
 The scene is tissue only, built directly as a System: fixed nodes are attached to one fixed
 dummy bone, so they become CONST quantities with no DoFs (the existing design for nodes on a
