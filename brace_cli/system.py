@@ -425,17 +425,33 @@ class Assembler:
         n, nq = L.n, Q.n
         self.nq = nq
         # -- quantity pairs of the static elements (brace and constant quantities excluded) ----
-        keys = []
+        keys, static = [], []
         for term in system.terms:
-            for E in term.static_elements():
-                E = np.asarray(E, np.int64)
+            for E0 in term.static_elements():
+                E = np.asarray(E0, np.int64)
                 ok = (Q.kind[E] != BRACE) & (Q.kind[E] != CONST)
                 a = np.where(ok, E, -1)
                 ia, ib = np.triu_indices(a.shape[1])
-                qa, qb = a[:, ia].ravel(), a[:, ib].ravel()
+                qa, qb = a[:, ia], a[:, ib]
                 keep = (qa >= 0) & (qb >= 0)
                 keys.append(np.minimum(qa, qb)[keep] * nq + np.maximum(qa, qb)[keep])
-        self.pair_keys = unique_sorted(np.concatenate(keys)) if keys else np.zeros(0, np.int64)
+                static.append((E0, keep))
+        # the distinct pairs, and each static element's pair indices (-1: a constant or brace
+        # quantity), so that `plan` of these elements needs no search
+        allk = np.concatenate(keys) if keys else np.zeros(0, np.int64)
+        order = np.argsort(allk)
+        sk = allk[order]
+        first = np.concatenate([[True], sk[1:] != sk[:-1]]) if len(sk) else np.zeros(0, bool)
+        self.pair_keys = sk[first]
+        inv = np.empty(len(allk), np.int64)
+        inv[order] = np.cumsum(first) - 1
+        self._static_pairs, o = [], 0
+        for E0, keep in static:
+            pos = np.full(keep.shape, -1, np.int64)
+            m = int(keep.sum())
+            pos[keep] = inv[o:o + m]
+            o += m
+            self._static_pairs.append((E0, pos))
         qa, qb = self.pair_keys // nq, self.pair_keys % nq
         self.npairs = len(self.pair_keys)
         self.trash = 9 * self.npairs
@@ -481,17 +497,22 @@ class Assembler:
         self.plans = {}
 
     # -- plans: element slots -> pair data ----------------------------------------------------
-    def _flat(self, qa, qb, component_major=False):
+    def _flat(self, qa, qb, component_major=False, pos=None):
         """Pair-data indices (…,3,3) of the blocks (qa, qb) (any shape), or (3,3,…) if
-        `component_major`; the trash block for pairs with a constant quantity."""
+        `component_major`; the trash block for pairs with a constant quantity. `pos`: the pair
+        indices, if known (-1 for the constant ones)."""
         Q = self.S.Q
-        lo, hi = np.minimum(qa, qb), np.maximum(qa, qb)
-        keys = lo.astype(np.int64) * self.nq + hi
-        const = (Q.kind[qa] == CONST) | (Q.kind[qb] == CONST)
-        pos = np.minimum(np.searchsorted(self.pair_keys, keys), max(self.npairs - 1, 0))
-        found = (self.pair_keys[pos] == keys) if self.npairs else np.zeros(keys.shape, bool)
-        if not np.all(found | const):
-            raise RuntimeError("element pair outside the fixed sparsity pattern (assembly bug)")
+        if pos is not None:
+            const = pos < 0
+            pos = pos.copy()
+        else:
+            lo, hi = np.minimum(qa, qb), np.maximum(qa, qb)
+            keys = lo.astype(np.int64) * self.nq + hi
+            const = (Q.kind[qa] == CONST) | (Q.kind[qb] == CONST)
+            pos = np.minimum(np.searchsorted(self.pair_keys, keys), max(self.npairs - 1, 0))
+            found = (self.pair_keys[pos] == keys) if self.npairs else np.zeros(keys.shape, bool)
+            if not np.all(found | const):
+                raise RuntimeError("element pair outside the fixed sparsity pattern (assembly bug)")
         pos *= 9
         pos[const] = self.trash
         rev2 = 2 * (qa > qb)                                   # block stored transposed
@@ -521,11 +542,16 @@ class Assembler:
             flat = tissue.flat[key[1]]  # the non-brace slots are these tissue tets' nodes, in order
         else:
             Qs = Q[:, slots]
+            known = None  # the static elements' pair indices, when these are they
+            if len(bslots) == 0:
+                iu = np.triu_indices(Q.shape[1])
+                if np.array_equal(pa, iu[0]) and np.array_equal(pb, iu[1]):
+                    known = next((pos for E0, pos in self._static_pairs if E0 is Q), None)
             if component_major:  # both orders of the same indices, one computed
-                cm = self._flat(Qs[:, pa], Qs[:, pb], component_major=True)
+                cm = self._flat(Qs[:, pa], Qs[:, pb], component_major=True, pos=known)
                 flat = np.moveaxis(cm, (0, 1), (-2, -1))
             else:
-                flat = self._flat(Qs[:, pa], Qs[:, pb])
+                flat = self._flat(Qs[:, pa], Qs[:, pb], pos=known)
         plan = _Plan(slots, bslots, pa, pb, flat)
         if component_major:
             plan.flat_cm = (cm if cm is not None else

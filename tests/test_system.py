@@ -147,3 +147,18 @@ def test_block_pattern_partial_blocks_and_fallback():
     _assert_same_as_general(n, starts, segs)
     crossing = segs + [(np.array([[6, 7]]), np.array([[15, 15]]))]
     _assert_same_as_general(n, starts, crossing)
+
+
+def test_static_plan_without_search_equals_searched(coarse_s1):
+    """The tissue plan from the pair indices found with the pattern equals the searched one."""
+    from brace_cli.commands.common import resolve_config, stored_config
+    from brace_cli.simulation import model_from_file
+    from brace_cli.stagefile import open_stage
+    with open_stage(coarse_s1 / "brace.h5", ("brace",)) as f:
+        sysm = model_from_file(f, resolve_config(None, (), *stored_config(f))).system
+    A = sysm.assembler
+    plan = A.plans["tissue"]
+    tissue = next(t for t in sysm.terms if t.name == "tissue")
+    A._static_pairs = []  # force the search
+    searched = A.plan(tissue.Qe, "tissue_searched", (plan.pa, plan.pb), component_major=True)
+    assert np.array_equal(plan.flat_cm, searched.flat_cm) and np.array_equal(plan.flat, searched.flat)
