@@ -4,7 +4,10 @@ The Hessian has a fixed sparsity pattern, so CHOLMOD's symbolic analysis is done
 System and every iteration is only a numeric refactorisation. Far from equilibrium the
 element Hessians are projected to PSD (a descent direction is guaranteed); once the residual
 is below `exact_below_N` the exact Hessian is used, for quadratic convergence. Steps that
-produce an undefined energy (an inverted element) are rejected by the line search.
+produce an undefined energy (an inverted element) are rejected by the line search. In solves
+whose energy is fixed (no contact re-assignment) a full step may raise W once on probation
+(the watchdog, `SolverSettings.watchdog`): from rest under a large load the full Newton step
+overshoots in W yet converges in fewer iterations than the halved one.
 """
 import logging
 import time
@@ -30,6 +33,11 @@ class SolverSettings:
     reuse_factor_below_N: float = 1.0
     inner_rtol: float = 1e-9
     inner_max_iterations: int = 8
+    # watchdog (Chamberlain et al. 1982): a full Newton step whose energy is defined is taken
+    # even if W rises, provided the next step brings W below the full step's Armijo bound from
+    # the point before it; otherwise Newton goes back there and backtracks as usual. Only in
+    # solves whose energy is fixed (no `refresh`: contact re-assignment changes W between steps)
+    watchdog: bool = True
 
     @classmethod
     def from_config(cls, cfg):
@@ -93,32 +101,79 @@ class Factorizer:
         return self.factor(A)(b)
 
 
-def _pcg(A, b, M, rtol, max_iterations):
+def _dot(a, b):
+    """a · b of 1-D arrays without BLAS. numpy's BLAS and CHOLMOD's are two OpenBLAS
+    instances with their own threads; a threaded BLAS ddot leaves its workers spinning for a
+    while, taking the cores from CHOLMOD's next triangular solve (measured: 8 CG iterations at
+    50k tets 0.77 s with BLAS dots, 0.1 s without, 2 cores)."""
+    return float(np.einsum("i,i->", a, b))
+
+
+def _norm(a):
+    return float(np.sqrt(_dot(a, a)))
+
+
+def _pcg(A, b, M, rtol, max_iterations, slack=1e3):
     """Preconditioned conjugate gradients (preconditioner solve M(r)): (x, iterations), x None
-    if not converged or A shows non-positive curvature."""
-    nb = float(np.linalg.norm(b))
+    if not converged or A shows non-positive curvature.
+
+    A try that cannot succeed is cut short: from the second iteration on, if the mean residual
+    reduction so far, kept up to `max_iterations`, would still leave the residual `slack` times
+    above the target, CG gives up (a stale factor far from A stalls at ~1e-3 after a fast
+    start; near equilibrium each iteration gains ~10x)."""
+    nb = _norm(b)
     if nb == 0.0:
         return np.zeros_like(b), 0
     x = M(b)
     r = b - A @ x
     z = M(r)
     p = z.copy()
-    rz = float(r @ z)
+    rz = _dot(r, z)
+    r0 = _norm(r)
     for k in range(max_iterations):
-        if np.linalg.norm(r) <= rtol * nb:
+        rn = _norm(r)
+        if rn <= rtol * nb:
             return x, k
+        if k >= 2 and rn * (rn / r0) ** ((max_iterations - k) / k) > slack * rtol * nb:
+            return None, k
         Ap = A @ p
-        pAp = float(p @ Ap)
+        pAp = _dot(p, Ap)
         if not pAp > 0:
             return None, k
         a = rz / pAp
         x += a * p
         r -= a * Ap
         z = M(r)
-        rz_new = float(r @ z)
+        rz_new = _dot(r, z)
         p = z + (rz_new / rz) * p
         rz = rz_new
-    return (x if np.linalg.norm(r) <= rtol * nb else None), max_iterations
+    return (x if _norm(r) <= rtol * nb else None), max_iterations
+
+
+def _line_search(system, state, dx, E0, slope, r, s, relax, alpha=1.0):
+    """Backtracking (halving) from `alpha` until W satisfies Armijo's sufficient decrease:
+    (trial state, its energy-only evaluation, alpha, trials), or (None, None, alpha, trials).
+
+    `relax`: the full step is taken whenever its energy is defined, even if W rises (the
+    watchdog, Chamberlain et al. 1982: `solve` checks it one step later). Near equilibrium,
+    where energy differences drown in round-off, a step that keeps W to machine precision and
+    reduces the residual is accepted (marked ``accepted``)."""
+    trials = 0
+    for _ in range(s.max_halvings):
+        trial = system.apply(state, alpha * dx)
+        ev_t = system.evaluate(trial, gradient=False)  # energy only
+        trials += 1
+        Et = ev_t["energy"]
+        if np.isfinite(Et):
+            if Et <= E0 + s.armijo * alpha * slope or (relax and alpha == 1.0):
+                return trial, ev_t, alpha, trials
+            if abs(Et - E0) <= 1e-12 * max(abs(E0), 1.0):
+                ev_t = system.evaluate(trial, gradient=True, prev=ev_t)
+                if np.max(np.abs(ev_t["grad"])) < r:
+                    ev_t["accepted"] = True
+                    return trial, ev_t, alpha, trials
+        alpha *= 0.5
+    return None, None, alpha, trials
 
 
 def solve(system, state, settings=None, factorizer=None, label="equilibrium", refresh=None):
@@ -142,7 +197,8 @@ def solve(system, state, settings=None, factorizer=None, label="equilibrium", re
     ev = system.evaluate(state, gradient=True)
     if not np.isfinite(ev["energy"]):
         raise ConvergenceError(f"{label}: the starting state has an undefined energy (inverted element)")
-    cg_failed = False
+    r_failed = np.inf  # residual at the last failed CG try
+    watch = None  # (state, ev, dx, E0, bound) before a relaxed step, while it is on probation
     for it in range(s.max_iterations + 1):
         g = ev["grad"]
         r = float(np.max(np.abs(g))) if g.size else 0.0
@@ -159,15 +215,15 @@ def solve(system, state, settings=None, factorizer=None, label="equilibrium", re
         t1 = time.perf_counter()
         linear = "factor"
         try:
-            if exact and r < s.reuse_factor_below_N and fac.valid and not cg_failed:
+            if exact and r < s.reuse_factor_below_N and fac.valid and r < 0.1 * r_failed:
                 # near equilibrium H changes little between iterations (and between contact
                 # re-assignment passes): CG on H with the last factor as preconditioner
                 # converges in a few back-substitutions, and factorises only if it does not
                 dx = -fac.solve_near(H, g, s.inner_rtol, s.inner_max_iterations)
                 info.factorizations += fac.factored
-                # a failed try costs more than a factorisation: once one fails in this solve
-                # (H drifting away from the factor, e.g. large strains), factorise directly
-                cg_failed = bool(fac.factored)
+                # after a failed try (H drifting away from the factor, e.g. large strains)
+                # factorise directly until the residual has dropped tenfold (the quadratic phase)
+                r_failed = r if fac.factored else r_failed
                 linear = "factor" if fac.factored else f"cg {fac.iterations}"
                 t2 = time.perf_counter()
             else:
@@ -186,33 +242,33 @@ def solve(system, state, settings=None, factorizer=None, label="equilibrium", re
             t2 = time.perf_counter()
             dx = -F(g)
         t3 = time.perf_counter()
-        slope = float(g @ dx)
+        slope = _dot(g, dx)
         if slope >= 0 and exact:  # exact Hessian gave no descent: fall back to projection
             H = system.hessian(ev, project=True)
             dx = -fac.factor(H)(g)
             info.factorizations += 1
-            slope = float(g @ dx)
+            slope = _dot(g, dx)
             exact = False
-        alpha, E0 = 1.0, ev["energy"]
-        trials = 0
-        for _ in range(s.max_halvings):
-            trial = system.apply(state, alpha * dx)
-            ev_t = system.evaluate(trial, gradient=False)  # energy only
-            trials += 1
-            Et = ev_t["energy"]
-            if np.isfinite(Et):
-                if Et <= E0 + s.armijo * alpha * slope:
-                    break
-                # near equilibrium energy differences drown in round-off: accept a step that
-                # reduces the residual while the energy is unchanged to machine precision
-                if abs(Et - E0) <= 1e-12 * max(abs(E0), 1.0):
-                    ev_t = system.evaluate(trial, gradient=True, prev=ev_t)
-                    if np.max(np.abs(ev_t["grad"])) < r:
-                        break
-            alpha *= 0.5
-        else:
+        E0 = ev["energy"]
+        trial, ev_t, alpha, trials = _line_search(system, state, dx, E0, slope, r, s,
+                                                  relax=s.watchdog and refresh is None and watch is None)
+        if watch is not None and (ev_t is None or ev_t["energy"] > watch[4]):
+            # the step after a relaxed one did not bring W below the checkpoint's sufficient
+            # decrease: back to the checkpoint, and the usual backtracking from α = 1/2 there
+            state, ev, dx, E0, _ = watch
+            slope = _dot(ev["grad"], dx)
+            log.debug("newton %s it %2d  relaxed step rejected: back to the checkpoint", label, it)
+            trial, ev_t, alpha, n_t = _line_search(system, state, dx, E0, slope, float(np.max(np.abs(ev["grad"]))),
+                                                   s, relax=False, alpha=0.5)
+            trials += n_t
+            watch = None
+        elif watch is not None:
+            watch = None  # the relaxed step paid off
+        if ev_t is None:
             raise ConvergenceError(f"{label}: line search failed at iteration {it} "
                                    f"(residual {r:.3g} N)")
+        if alpha == 1.0 and not ev_t["energy"] <= E0 + s.armijo * slope and not ev_t.get("accepted"):
+            watch = (state, ev, dx, E0, E0 + s.armijo * slope)  # a relaxed (watchdog) step
         state = trial
         t4 = time.perf_counter()
         refreshed = refresh is not None and refresh(state, r)
