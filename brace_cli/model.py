@@ -247,6 +247,7 @@ class ContactTerm:
     trunk, and the solve is repeated until no assignment changes (Evaluator.equilibrium).
     """
     name = "contact"
+    reuses = True  # evaluate(..., prev=): an energy-only evaluation already has the gradient
 
     def __init__(self, brace_q, weights, node_q, tets, phi, k_c, layer_depth, slack=0.05, smoothing=0.0):
         self.smoothing = float(smoothing)
@@ -300,16 +301,27 @@ class ContactTerm:
         a[idx] = t_new
         return changed
 
-    def evaluate(self, Y, state, gradient, hessian, project):
+    def evaluate(self, Y, state, gradient, hessian, project, prev=None):
+        """`prev`: this term's evaluation of the same state (an energy-only line-search trial,
+        which computes the gradient too: it is cheap beside locating nothing); reused as is
+        when it was made from the same quantity values Y and the same assignment (checked,
+        since `reassign` may run between the two evaluations)."""
+        if prev is not None and prev.info.get("Y") is Y and np.array_equal(prev.info["assign"], self.assign):
+            self.last = prev.info["result"]
+            if hessian:
+                prev.info["H_e"] = contact_energy.contact_hessian(prev.info["result"])
+                prev.hess = self._hess(prev)
+            return prev
         xn, X = Y[self.node_q], Y[self.bq]
-        r = contact_energy.contact_terms(X, self.w, xn, self.tets, self.phi, self.assign, self.k,
+        assign = self.assign.copy()
+        r = contact_energy.contact_terms(X, self.w, xn, self.tets, self.phi, assign, self.k,
                                          hessian=hessian, smoothing=self.smoothing)
         self.last = r
         act = r["active"]
         Qe = np.concatenate([self.bq[act][:, None], self.node_q[r["tets"]]], axis=1)
         ev = TermEval(float(r["energy"]), Qe.ravel(), r["grad"].reshape(-1, 3),
                       info={"Qe": Qe, "grad_e": r["grad"], "H_e": r.get("H"), "result": r,
-                            "tet": self.assign[act].copy()})
+                            "tet": assign[act], "Y": Y, "assign": assign})
         if hessian:
             ev.hess = self._hess(ev)
         return ev
@@ -321,12 +333,10 @@ class ContactTerm:
         return [(Qe, ev.info["H_e"], ("tets", ev.info["tet"]))] if len(Qe) else []
 
     def hessian(self, ev, Y, state, project):
-        xn, X = Y[self.node_q], Y[self.bq]
-        assign = np.full(len(self.bq), -1)
-        assign[ev.info["result"]["active"]] = ev.info["tet"]  # the evaluation's assignment
-        r = contact_energy.contact_terms(X, self.w, xn, self.tets, self.phi, assign, self.k,
-                                         hessian=True, smoothing=self.smoothing)
-        ev.info["H_e"] = r["H"]
+        # from the evaluation's own active points, tets and barycentrics (its assignment, even
+        # if `reassign` ran since): nothing is recomputed
+        if ev.info.get("H_e") is None:
+            ev.info["H_e"] = contact_energy.contact_hessian(ev.info["result"])
         return self._hess(ev)
 
 

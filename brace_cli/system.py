@@ -296,6 +296,18 @@ class _Plan:
     def __init__(self, slots, bslots, pa, pb, flat):
         self.slots, self.bslots, self.pa, self.pb, self.flat = slots, bslots, pa, pb, flat
         self.flat_cm = None  # flat in component-major order (Blocks.component_major), when needed
+        self._flat_mem = {}  # flat_cm laid out in a values array's memory order, per axis order
+
+    def flat_like(self, values):
+        """(index, values) raveled alike in the memory order of component-major `values`
+        (3,3,ne,P) of any axis order (no copy of the values when they are contiguous in it)."""
+        order = tuple(int(i) for i in np.argsort([-st for st in values.strides], kind="stable"))
+        if order == (0, 1, 2, 3):
+            return self.flat_cm, values.ravel()
+        idx = self._flat_mem.get(order)
+        if idx is None:
+            idx = self._flat_mem[order] = np.ascontiguousarray(self.flat_cm.reshape(values.shape).transpose(order)).ravel()
+        return idx, values.transpose(order).ravel()
 
 
 class Assembler:
@@ -407,6 +419,8 @@ class Assembler:
         plan = _Plan(slots, bslots, pa, pb, flat)
         if component_major:
             plan.flat_cm = np.ascontiguousarray(np.moveaxis(flat, (2, 3), (0, 1))).ravel()
+            # the tissue's element_hessian_blocks stores its blocks pair-major: that order too
+            plan.flat_like(np.empty(flat.shape[1:2] + (3, 3) + flat.shape[:1]).transpose(1, 2, 3, 0))
         if isinstance(key, str):
             self.plans[key] = plan
         return plan
@@ -425,7 +439,7 @@ class Assembler:
             if H.component_major:
                 if plan.flat_cm is None:  # the same indices, in the values' order
                     plan.flat_cm = np.ascontiguousarray(np.moveaxis(plan.flat, (2, 3), (0, 1))).ravel()
-                acc["pairs"].append((plan.flat_cm, H.values.ravel()))
+                acc["pairs"].append(plan.flat_like(H.values))
             else:
                 acc["pairs"].append((plan.flat.ravel(), H.values.ravel()))
             return

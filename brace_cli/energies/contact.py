@@ -50,6 +50,7 @@ __all__ = [
     "surface_layer_tets",
     "TetLocator",
     "contact_terms",
+    "contact_hessian",
     "barycentric_gradients",
 ]
 
@@ -440,13 +441,26 @@ def contact_terms(q, weights, x_nodes, tets, phi, tet_index, k_c, hessian=False,
     s = np.concatenate([np.ones((len(active), 1)), -b], axis=1)     # (na,5)
     J = s[:, :, None] * g[:, None, :]                               # ∂φ/∂z  (na,5,3)
     out["grad"] = (kw * dpsi)[:, None, None] * J
+    # what the element Hessians need, kept so that `contact_hessian` does not recompute it
+    out["hessian_data"] = (s, g, G, J, kw, dpsi, d2psi)
     if hessian:
-        m = np.concatenate([np.zeros((len(active), 1, 3)), -G], axis=1)   # (na,5,3)
-        # ∂²φ/∂z_s,i ∂z_t,j = s_t g_i m_s,j + s_s m_t,i g_j
-        A = np.einsum("nt,ni,nsj->nsitj", s, g, m)
-        Hphi = A + A.transpose(0, 3, 4, 1, 2)
-        JJ = np.einsum("nsi,ntj->nsitj", J, J)
-        H = kw[:, None, None, None, None] * (d2psi[:, None, None, None, None] * JJ
-                                             + dpsi[:, None, None, None, None] * Hphi)
-        out["H"] = H.reshape(len(active), 15, 15)
+        out["H"] = contact_hessian(out)
     return out
+
+
+def contact_hessian(r):
+    r"""Element Hessians ``(na,15,15)`` k_c w_k (ψ'' J Jᵀ + ψ' ∇²φ) of a ``contact_terms``
+    result ``r`` (its active points, tets and barycentrics: nothing is located or recomputed)."""
+    s, g, G, J, kw, dpsi, d2psi = r["hessian_data"]
+    na = len(kw)
+    m = np.concatenate([np.zeros((na, 1, 3)), -G], axis=1)        # (na,5,3)
+    # ∂²φ/∂z_s,i ∂z_t,j = s_t g_i m_s,j + s_s m_t,i g_j
+    A = (s[:, None, None, :, None] * g[:, None, :, None, None]) * m[:, :, None, None, :]
+    Hphi = A + A.transpose(0, 3, 4, 1, 2)
+    JJ = J[:, :, :, None, None] * J[:, None, None, :, :]
+    c2, c1 = (kw * d2psi)[:, None, None, None, None], (kw * dpsi)[:, None, None, None, None]
+    H = JJ
+    H *= c2
+    Hphi *= c1
+    H += Hphi
+    return H.reshape(na, 15, 15)

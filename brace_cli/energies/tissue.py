@@ -392,16 +392,29 @@ def element_hessian_blocks(F, J, ok, lnJ, FiT, G, volume, mu, lam, project=True,
     Zero where J ≤ 0. ``GG``: μ V (g_a·g_b) (m,10) if precomputed (it does not change).
     """
     a, b = UPPER
+    m = len(volume)
     Gc = np.moveaxis(G, 2, 0)                                       # (3,m,4): Gc[j,e,a] = G[e,a,j]
     fc = np.moveaxis(FiT, (1, 2), (0, 1))                           # fc[i,j,e] = F⁻ᵀ[e,i,j]
-    u = np.stack([sum(fc[i, j][:, None] * Gc[j] for j in range(3)) for i in range(3)])  # u[i,e,a]
-    lv, cv = (lam * volume)[:, None], ((lam * lnJ - mu) * volume)[:, None]
-    H = _outer_blocks(u * lv, u, a, b)
-    H -= _outer_blocks(u * cv, u, b, a)                             # c u_b u_aᵀ
+    # node-major u[a, i, e] (4,3,m), so that u[a] / u[b] per pair are contiguous (P,3,m) rows
+    Gt = np.ascontiguousarray(G.transpose(2, 1, 0))                 # Gt[j,a,e] = G[e,a,j]
+    u = np.stack([sum(fc[i, j][None, :] * Gt[j] for j in range(3)) for i in range(3)], axis=1)
+    lv, cv = lam * volume, (lam * lnJ - mu) * volume
+    ua, ub = u[a], u[b]                                              # (P,3,m)
+    lua, cub = ua * lv, ub * cv
+    # pair-major storage Hp[p, i, k, e] (C order), returned as the (3,3,m,P) view H: per pair
+    # λV u_a u_bᵀ − cV u_b u_aᵀ, written in place (no (3,3,m,P) temporaries)
+    Hp = np.empty((len(a), 3, 3, m))
+    tmp = np.empty((3, 3, m))
+    for p in range(len(a)):
+        np.multiply(lua[p][:, None], ub[p][None, :], out=Hp[p])
+        np.multiply(cub[p][:, None], ua[p][None, :], out=tmp)
+        Hp[p] -= tmp
     if GG is None:
         GG = (mu * volume)[:, None] * np.einsum("epj,epj->ep", G[:, a], G[:, b])
+    GGt = GG.T
     for i in range(3):
-        H[i, i] += GG
+        Hp[:, i, i] += GGt
+    H = Hp.transpose(1, 2, 3, 0)                                    # (3,3,m,P) view
     if project:
         # − V Σ ν b bᵀ over the negative modes (ν < 0), as + Σ b' b'ᵀ with b' = √(−Vν) b
         Fs = np.where(ok[:, None, None], F, np.eye(3))  # J ≤ 0 is zeroed below anyway
