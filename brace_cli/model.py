@@ -334,9 +334,8 @@ class ContactTerm:
 
     def hessian(self, ev, Y, state, project):
         # from the evaluation's own active points, tets and barycentrics (its assignment, even
-        # if `reassign` ran since): nothing is recomputed
-        if ev.info.get("H_e") is None:
-            ev.info["H_e"] = contact_energy.contact_hessian(ev.info["result"])
+        # if `reassign` ran since): nothing is located or re-evaluated
+        ev.info["H_e"] = contact_energy.contact_hessian(ev.info["result"])
         return self._hess(ev)
 
 

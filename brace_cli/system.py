@@ -468,36 +468,96 @@ class Assembler:
             raise RuntimeError("DoF-space Hessian terms are supported on the brace DoFs only")
         acc["brace"][np.ix_(idx, idx)] += H
 
+    def _finish_plan(self):
+        """Static part of `finish`: per group the bone slots (and δ) of its pairs, the segment
+        offsets into the values buffer, which is allocated once (every entry is overwritten
+        by each `finish`, so nothing carries over from one Hessian to the next)."""
+        Q = self.S.Q
+        groups, off = [], 0
+        width = {"f": 3, "b": 6}
+        for g, i in self.groups.items():
+            sa = Q.slot[self.qa[i]] if g[0] == "b" else None
+            sb = Q.slot[self.qb[i]] if g[1] == "b" else None
+            da = Q.bone_delta[sa][:, None, None] if sa is not None else None
+            db = Q.bone_delta[sb][:, None, None] if sb is not None else None
+            r, c = width[g[0]], width[g[1]]
+            n1, n2 = len(i) * r * c, len(self.offdiag[g]) * r * c
+            groups.append((i, sa, sb, da, db, r, c, self.offdiag[g], off, off + n1))
+            off += n1 + n2
+        self._groups_plan = groups
+        self._rows_offset = off
+        self._vals = np.empty(len(self.targets))
+
     def finish(self, acc, frame, bone_geo, brace_geo):
         """CSC Hessian from the accumulated pair data, brace rows and geometric blocks."""
         Q = self.S.Q
+        if getattr(self, "_vals", None) is None:
+            self._finish_plan()
         size = 9 * self.npairs + 1
-        pdata = np.zeros(size)
+        pdata = None
         for flat, vals in acc["pairs"]:
-            pdata += np.bincount(flat, vals, minlength=size)
+            c = np.bincount(flat, vals, minlength=size)
+            if pdata is None:
+                pdata = c
+            else:
+                pdata += c
+        if pdata is None:
+            pdata = np.zeros(size)
         Pq = pdata[:-1].reshape(self.npairs, 3, 3)
         S, delta = frame.skew(), Q.bone_delta
-        vals = []
-        for g, i in self.groups.items():
-            M = Pq[i]
-            if g[0] == "b":
-                sa = Q.slot[self.qa[i]]
-                M = _bone_left(M, S[sa], delta[sa])
-            if g[1] == "b":
-                sb = Q.slot[self.qb[i]]
-                M = _bone_right(M, S[sb], delta[sb])
-            vals += [M.ravel(), M[self.offdiag[g]].ravel()]
+        nS = -S  # B (−S) = −(B S) exactly
+        buf = self._vals
+        # every segment is written in place into the values buffer, in `targets` order
+        for i, sa, sb, da, db, r, c, o, off, off2 in self._groups_plan:
+            m = len(i)
+            out = buf[off:off + m * r * c].reshape(m, r, c)
+            if sa is None and sb is None:
+                np.take(Pq, i, axis=0, out=out)
+            elif sb is None:                    # J_aᵀ B = [δ_a B; S_a B]
+                M = Pq[i]
+                np.multiply(da, M, out=out[:, :3])
+                np.matmul(S[sa], M, out=out[:, 3:])
+            elif sa is None:                    # B J_b = [δ_b B, −B S_b]
+                M = Pq[i]
+                np.multiply(db, M, out=out[:, :, :3])
+                np.matmul(M, nS[sb], out=out[:, :, 3:])
+            else:
+                M = _bone_left(Pq[i], S[sa], delta[sa])
+                np.multiply(db, M, out=out[:, :, :3])
+                np.matmul(M, nS[sb], out=out[:, :, 3:])
+            np.take(out, o, axis=0, out=buf[off2:off2 + len(o) * r * c].reshape(len(o), r, c))
+        off = self._rows_offset
         if self.nb:
-            Rq = np.zeros((Q.n, self.nb, 3))
+            Rq = None
             for idx, R in acc["rq"]:
-                Rq += _sum_rows(idx, R, Q.n)
-            Rf = Rq[Q.idx_free].ravel()                                  # (nf,7,3)
-            Rb = _bone_right(Rq[Q.idx_bone], S, delta).ravel()          # (nb,7,6)
-            vals += [Rf, Rf, Rb, Rb]  # rows, and the mirrored columns
-        vals.append(bone_geo.ravel())
+                t = _sum_rows(idx, R, Q.n)
+                if Rq is None:
+                    Rq = t
+                else:
+                    Rq += t
+            if Rq is None:
+                Rq = np.zeros((Q.n, self.nb, 3))
+            nf, nbq = len(Q.idx_free), len(Q.idx_bone)
+            k = nf * self.nb * 3
+            np.take(Rq, Q.idx_free, axis=0, out=buf[off:off + k].reshape(nf, self.nb, 3))    # (nf,7,3)
+            buf[off + k:off + 2 * k] = buf[off:off + k]   # rows, and the mirrored columns
+            off += 2 * k
+            k = nbq * self.nb * 6
+            Rb = buf[off:off + k].reshape(nbq, self.nb, 6)                                   # (nb,7,6)
+            Rqb = Rq[Q.idx_bone]
+            np.multiply(delta[:, None, None], Rqb, out=Rb[:, :, :3])
+            np.matmul(Rqb, nS, out=Rb[:, :, 3:])
+            buf[off + k:off + 2 * k] = buf[off:off + k]
+            off += 2 * k
+        k = bone_geo.size
+        buf[off:off + k] = bone_geo.ravel()
+        off += k
         if self.nb:
-            vals.append((acc["brace"] + brace_geo).ravel())
-        data = np.bincount(self.targets, np.concatenate(vals), minlength=self.pattern.nnz + 1)
+            buf[off:off + self.nb * self.nb] = (acc["brace"] + brace_geo).ravel()
+            off += self.nb * self.nb
+        if off != len(buf):
+            raise RuntimeError("Hessian values do not match the assembly targets (assembly bug)")
+        data = np.bincount(self.targets, buf, minlength=self.pattern.nnz + 1)
         return self.pattern.matrix(data)
 
 

@@ -454,13 +454,12 @@ def contact_hessian(r):
     s, g, G, J, kw, dpsi, d2psi = r["hessian_data"]
     na = len(kw)
     m = np.concatenate([np.zeros((na, 1, 3)), -G], axis=1)        # (na,5,3)
-    # ∂²φ/∂z_s,i ∂z_t,j = s_t g_i m_s,j + s_s m_t,i g_j
-    A = (s[:, None, None, :, None] * g[:, None, :, None, None]) * m[:, :, None, None, :]
-    Hphi = A + A.transpose(0, 3, 4, 1, 2)
-    JJ = J[:, :, :, None, None] * J[:, None, None, :, :]
-    c2, c1 = (kw * d2psi)[:, None, None, None, None], (kw * dpsi)[:, None, None, None, None]
-    H = JJ
-    H *= c2
-    Hphi *= c1
-    H += Hphi
+    # ∂²φ/∂z_s,i ∂z_t,j = A + Aᵀ, A_(s,i),(t,j) = g_i K_s,(t,j), K_s,(t,j) = m_s,j s_t
+    # (15-long inner axes: numpy is slow on trailing axes of 3)
+    K = (m[:, :, None, :] * s[:, None, :, None]).reshape(na, 5, 1, 15)
+    A = (K * (kw * dpsi)[:, None, None, None] * g[:, None, :, None]).reshape(na, 15, 15)
+    Jf = J.reshape(na, 15)
+    H = (Jf * (kw * d2psi)[:, None])[:, :, None] * Jf[:, None, :]
+    H += A
+    H += A.transpose(0, 2, 1)
     return H.reshape(na, 15, 15)
