@@ -412,12 +412,19 @@ def _half_rotations(theta, alpha, sigma):
     """
     factors = [(2, theta[2], 1.0), (1, theta[1], 1.0), (0, theta[0], 1.0), (1, 0.5 * sigma * alpha, 0.5 * sigma)]
     var_of_factor = [2, 1, 0, 3]  # factor order Rz, Ry, Rx, hinge -> variable index
+    # each factor's derivatives of order 0..2, and the products of leading factors, computed
+    # once (the 15 products share them; the same operations in the same order as one by one)
+    D = [[sc ** o * _axis_rot(ax, a, o) for o in range(3)] for ax, a, sc in factors]
+    lead = {(): np.eye(3)}
 
     def prod(orders):  # orders[v] = derivative order in variable v
-        M = np.eye(3)
-        for (ax, a, sc), v in zip(factors, var_of_factor):
-            o = orders[v]
-            M = M @ (sc ** o * _axis_rot(ax, a, o))
+        key = ()
+        M = lead[key]
+        for f, v in enumerate(var_of_factor):
+            key = key + (orders[v],)
+            if key not in lead:
+                lead[key] = M @ D[f][orders[v]]
+            M = lead[key]
         return M
 
     G0 = prod([0, 0, 0, 0])

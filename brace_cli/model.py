@@ -13,7 +13,7 @@ from .energies.joints import joint_terms
 from .energies.loads import applied_force_terms, applied_moment_terms
 from .energies.regularization import regularization_terms
 from .energies.strap import strap_terms
-from .energies.tissue import (UPPER, deformation, element_hessian_blocks, energy_gradient, kinematics,
+from .energies.tissue import (UPPER, deformation, element_hessian_blocks, energy_gradient, gradient_keys, kinematics,
                                shape_gradients, strain_energy_density, tet_reference)
 from .system import Blocks, Layout, Quantities, State, System, TermEval
 
@@ -33,6 +33,7 @@ class TissueTerm:
         a, b = UPPER  # the constant part μ V (g_a·g_b) of the element Hessians
         self.GG = (self.mu_e * self.volume)[:, None] * np.einsum("epj,epj->ep", self.G[:, a], self.G[:, b])
         self.Qe = self.q[self.tets]
+        self.grad_keys = gradient_keys(self.tets)
 
     def static_elements(self):
         return [self.Qe]
@@ -46,9 +47,13 @@ class TissueTerm:
         if not (gradient or hessian):  # line-search trials: the energy only (F, J kept for later)
             FJ = deformation(x, self.tets, self.Dm_inv, self.volume)
             psi = strain_energy_density(FJ[0], self.mu_e, self.lam_e, J=FJ[1])
-            return TermEval(float(np.sum(self.volume * psi)), info={"FJ": FJ})
+            E = float(np.sum(self.volume * psi))  # inf if an element is inverted (ψ = inf there)
+            return TermEval(E, info={"FJ": FJ, "E": E})
         kin = kinematics(x, self.tets, self.Dm_inv, self.volume, FJ)
-        E, g = energy_gradient(kin, self.G, self.tets, self.volume, self.mu_e, self.lam_e, len(x))
+        # the energy-only evaluation's energy is the one of these F, J (same ψ, same sum)
+        E0 = prev.info.get("E") if FJ is not None else None
+        E, g = energy_gradient(kin, self.G, self.tets, self.volume, self.mu_e, self.lam_e, len(x),
+                               energy=E0, keys=self.grad_keys)
         if not np.isfinite(E):
             return TermEval(np.inf)
         ev = TermEval(E, self.q, g, info={"projected": True, "unique_index": True, "kin": kin})
@@ -65,6 +70,7 @@ class TissueTerm:
 class JointTerm:
     """W_joints: 6-DoF compliant joints; slots pa, pb, ua0..2, ub0..2 carried by the bones."""
     name = "joints"
+    reuses = True  # evaluate(..., prev=): an energy-only evaluation already has the gradient
 
     def __init__(self, Q, trunk, t0, R0):
         a, b = np.asarray(trunk.joint_bone_a), np.asarray(trunk.joint_bone_b)
@@ -81,13 +87,16 @@ class JointTerm:
     def static_elements(self):
         return [self.Qe]
 
-    def evaluate(self, Y, state, gradient, hessian, project):
+    def evaluate(self, Y, state, gradient, hessian, project, prev=None):
+        """`prev`: this term's evaluation (with its gradient) of the same quantity values Y."""
         if len(self.Qe) == 0:
             return TermEval(0.0)
+        if prev is not None and not hessian and prev.info.get("Y") is Y:
+            return prev
         y = Y[self.Qe]
         E, g, H = joint_terms(y[:, 0], y[:, 1], y[:, 2:5], y[:, 5:8], self.kt, self.kr, hessian=hessian)
         return TermEval(float(E.sum()), self.Qe.ravel(), g.reshape(-1, 3),
-                        [(self.Qe, H, "joints")] if hessian else [])
+                        [(self.Qe, H, "joints")] if hessian else [], info={"Y": Y})
 
     def hessian(self, ev, Y, state, project):
         if len(self.Qe) == 0:

@@ -404,8 +404,8 @@ class Assembler:
         if isinstance(key, str) and key in self.plans:
             return self.plans[key]
         isb = self.S.Q.kind[Q] == BRACE
-        bslots = np.flatnonzero(np.all(isb, axis=0))
-        slots = np.setdiff1d(np.arange(Q.shape[1]), bslots)
+        allb = np.all(isb, axis=0)
+        bslots, slots = np.flatnonzero(allb), np.flatnonzero(~allb)
         if np.any(isb[:, slots]):
             raise RuntimeError("a brace quantity shares an element slot with other quantities")
         pa, pb = pairs if pairs is not None else np.triu_indices(len(slots))

@@ -68,9 +68,28 @@ def _edge_matrix(x, tets):
     return np.swapaxes(X[:, 1:, :] - X[:, :1, :], 1, 2)
 
 
+def _cross(a, b, out=None):
+    """a × b over the last axis (3), the arithmetic of ``np.cross`` (bitwise the same values)
+    without its per-call overhead; into ``out`` (…,3) if given (may be a strided view)."""
+    if out is None:
+        out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    tmp = np.multiply(a2, b1, out=np.empty(out.shape[:-1]))
+    np.multiply(a1, b2, out=out[..., 0])
+    out[..., 0] -= tmp
+    np.multiply(a2, b0, out=out[..., 1])
+    np.multiply(a0, b2, out=tmp)
+    out[..., 1] -= tmp
+    np.multiply(a0, b1, out=out[..., 2])
+    np.multiply(a1, b0, out=tmp)
+    out[..., 2] -= tmp
+    return out
+
+
 def _det3(A):
     """det of (..., 3, 3) by the triple product of the rows, a₀·(a₁×a₂)."""
-    return np.einsum("...i,...i->...", A[..., 0, :], np.cross(A[..., 1, :], A[..., 2, :]))
+    return np.einsum("...i,...i->...", A[..., 0, :], _cross(A[..., 1, :], A[..., 2, :]))
 
 
 def tet_reference(nodes, tets):
@@ -130,13 +149,12 @@ def _safe_kinematics(F, J):
     """
     ok = J > 0
     Js = np.where(ok, J, 1.0)
-    cof = np.stack(
-        [np.cross(F[..., 1, :], F[..., 2, :]),
-         np.cross(F[..., 2, :], F[..., 0, :]),
-         np.cross(F[..., 0, :], F[..., 1, :])],
-        axis=-2,
-    )
-    return ok, np.log(Js), cof / Js[..., None, None]
+    cof = np.empty(F.shape)
+    _cross(F[..., 1, :], F[..., 2, :], out=cof[..., 0, :])
+    _cross(F[..., 2, :], F[..., 0, :], out=cof[..., 1, :])
+    _cross(F[..., 0, :], F[..., 1, :], out=cof[..., 2, :])
+    cof /= Js[..., None, None]
+    return ok, np.log(Js), cof
 
 
 def strain_energy_density(F, mu, lam, J=None):
@@ -251,19 +269,28 @@ def neohookean(x, tets, Dm_inv, volume, mu, lam, hessian=False, project=True):
     return energy, grad, H
 
 
-def energy_gradient(kin, G, tets, volume, mu, lam, n_nodes):
+def gradient_keys(tets):
+    """Scatter keys (4m·3,) of ``energy_gradient``'s element gradients: 3 node + component."""
+    return (np.asarray(tets, np.int64).reshape(-1, 1) * 3 + np.arange(3)).ravel()
+
+
+def energy_gradient(kin, G, tets, volume, mu, lam, n_nodes, energy=None, keys=None):
     """Energy (inf if an element has J ≤ 0) and nodal gradient (n_nodes,3) from ``kinematics``.
 
-    mu, lam are (m,) arrays; G from :func:`shape_gradients`.
+    mu, lam are (m,) arrays; G from :func:`shape_gradients`. ``energy``: the energy of these
+    kinematics if already known (an energy-only evaluation of the same state, from the same
+    F and J: the same value); ``keys``: ``gradient_keys(tets)`` if precomputed.
     """
     F, J, ok, lnJ, FiT = kin
-    psi = strain_energy_density(F, mu, lam, J=J)
-    energy = float(np.sum(volume * psi)) if np.all(ok) else np.inf
+    if energy is None:
+        psi = strain_energy_density(F, mu, lam, J=J)
+        energy = float(np.sum(volume * psi)) if np.all(ok) else np.inf
     P = mu[:, None, None] * (F - FiT) + (lam * lnJ)[:, None, None] * FiT
     P[~ok] = 0.0
-    ge = (volume[:, None, None] * (G @ np.swapaxes(P, 1, 2))).reshape(-1, 3)  # (4m,3): V Σ_j G_aj P_ij
-    idx = np.asarray(tets).ravel()
-    grad = np.stack([np.bincount(idx, ge[:, i], minlength=n_nodes) for i in range(3)], axis=1)
+    ge = volume[:, None, None] * (G @ np.swapaxes(P, 1, 2))  # (m,4,3): V Σ_j G_aj P_ij
+    if keys is None:
+        keys = gradient_keys(tets)
+    grad = np.bincount(keys, ge.ravel(), minlength=3 * n_nodes).reshape(n_nodes, 3)
     return energy, grad
 
 
