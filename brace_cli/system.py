@@ -446,20 +446,36 @@ class Assembler:
         plan = self.plan(Q, key)
         H5 = H.reshape(ne, k, 3, k, 3)
         s = plan.slots
-        if len(s):  # upper blocks between the non-brace slots
-            Hs = H5[:, s][:, :, :, s].transpose(0, 1, 3, 2, 4)[:, plan.pa, plan.pb]
+        upper, cols = self._slot_indices(k, s, plan.pa, plan.pb)
+        if len(s):  # upper blocks between the non-brace slots, (ne,P,3,3) in one gather
+            Hs = np.take(H.reshape(ne, -1), upper, axis=1)
             acc["pairs"].append((plan.flat.ravel(), Hs.ravel()))
         if len(plan.bslots) == 0:
             return
         Qb = self.S.Q.slot[Q[:, plan.bslots]]                       # brace point indices
         Jb = frame.brace.jacobian(Qb.ravel()).reshape(ne, len(plan.bslots), 3, -1)   # (ne,nbs,3,7)
+        H3 = H.reshape(ne, 3 * k, 3 * k)
         for ia, a in enumerate(plan.bslots):
             JaT = np.swapaxes(Jb[:, ia], 1, 2)                      # (ne,7,3)
             for ib, b in enumerate(plan.bslots):   # brace-brace: Σ J_aᵀ H_ab J_b
                 acc["brace"] += (JaT @ (H5[:, a, :, b, :] @ Jb[:, ib])).sum(axis=0)
             if len(s):                             # brace-other: J_aᵀ H_an per quantity n (7x3)
-                R = JaT[:, None] @ H5[:, a][:, :, s].transpose(0, 2, 1, 3)   # (ne,ns,7,3)
+                R = JaT @ np.take(H3[:, 3 * a:3 * a + 3], cols, axis=2)          # (ne,7,3ns)
+                R = R.reshape(ne, self.nb, len(s), 3).transpose(0, 2, 1, 3)     # (ne,ns,7,3)
                 acc["rq"].append((Q[:, s].ravel(), R.reshape(-1, self.nb, 3)))
+
+    def _slot_indices(self, k, s, pa, pb):
+        """For elements of k slots with non-brace slots s and their pairs (pa, pb): the flat
+        positions in a (3k,3k) element matrix of the upper blocks (P,3,3), and the columns
+        (3 len(s),) of the slots s (memoised: a few element layouts only)."""
+        memo = self.__dict__.setdefault("_slot_memo", {})
+        key = (k, s.tobytes(), np.asarray(pa).tobytes(), np.asarray(pb).tobytes())
+        if key not in memo:
+            i3 = np.arange(3)
+            rows = 3 * s[pa][:, None, None] + i3[None, :, None]         # (P,3,1)
+            cols = 3 * s[pb][:, None, None] + i3[None, None, :]         # (P,1,3)
+            memo[key] = ((rows * 3 * k + cols).ravel(), (3 * s[:, None] + i3).ravel())
+        return memo[key]
 
     def add_dof(self, acc, idx, H):
         """A Hessian written directly on brace DoFs (W_reg)."""
