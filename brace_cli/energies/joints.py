@@ -89,6 +89,8 @@ def angle_derivatives(ua, ub, order=2):
     gc = gc.reshape(n, 3, 18)
     r2 = s**2 + c**2
     dtheta = (c[..., None] * gs - s[..., None] * gc) / r2[..., None]
+    if order == "parts":  # joint_terms contracts ∇²θ with its weights itself
+        return theta, dtheta, (s, c, gs, gc, r2)
     if order == 1:
         return theta, dtheta
 
@@ -134,7 +136,7 @@ def joint_terms(pa, pb, ua, ub, kt, kr, hessian=False):
 
     d = pa - pb
     t = np.einsum("nx,nix->ni", d, ub)
-    out = angle_derivatives(ua, ub, order=2 if hessian else 1)
+    out = angle_derivatives(ua, ub, order="parts" if hessian else 1)
     theta, dtheta = out[0], out[1]
     energy = 0.5 * np.sum(kt * t**2, axis=1) + 0.5 * np.sum(kr * theta**2, axis=1)
 
@@ -151,8 +153,7 @@ def joint_terms(pa, pb, ua, ub, kt, kr, hessian=False):
     if not hessian:
         return energy, grad, None
 
-    d2theta = out[2]
-    H = np.einsum("ni,nia,nib->nab", kt, dt, dt)
+    H = np.swapaxes(kt[:, :, None] * dt, 1, 2) @ dt                 # Σ_i kt_i ∇t_i ∇t_iᵀ
     eye = np.eye(3)
     for i in range(3):
         w = (kt[:, i] * t[:, i])[:, None, None] * eye
@@ -161,6 +162,15 @@ def joint_terms(pa, pb, ua, ub, kt, kr, hessian=False):
         H[:, u:u + 3, 0:3] += w
         H[:, 3:6, u:u + 3] -= w
         H[:, u:u + 3, 3:6] -= w
-    H[:, 6:, 6:] += (np.einsum("ni,nia,nib->nab", kr, dtheta, dtheta)
-                     + np.einsum("ni,niab->nab", kr * theta, d2theta))
+    # Σ_i kr_i (∇θ_i ∇θ_iᵀ + θ_i ∇²θ_i), with ∇²θ_i (angle_derivatives) contracted with the
+    # weights w_i = kr_i θ_i term by term: 18 x 18 per joint, never 3 x 18 x 18
+    s, c, gs, gc, r2 = out[2]
+    w = kr * theta
+    T = lambda a: np.swapaxes(a, 1, 2)  # noqa: E731
+    Hr = T(kr[:, :, None] * dtheta) @ dtheta
+    Hr += ((w * c / r2) @ _HS.reshape(3, -1) - (w * s / r2) @ _HC.reshape(3, -1)).reshape(nj, 18, 18)
+    gsa = (w * (s**2 - c**2) / r2**2)[:, :, None] * gs
+    gcb = (w * 2.0 * s * c / r2**2)[:, :, None]
+    Hr += T(gsa) @ gc + T(gc) @ gsa - T(gcb * gs) @ gs + T(gcb * gc) @ gc
+    H[:, 6:, 6:] += Hr
     return energy, grad, H
