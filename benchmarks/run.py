@@ -1,6 +1,10 @@
 """Benchmarks (not tests): every figure in results/bench.json is measured in this run.
 
     .venv/bin/python benchmarks/run.py --out results/bench.json [--quick]
+    .venv/bin/python benchmarks/run.py --out /tmp/bench_newton.json --only newton
+
+(`--only newton`: the default mesh alone and its newton_iter_over_factor(_cold) keys, measured
+exactly as in the full run, without the adjoint, the other meshes and the optimisations.)
 
 Issue 7 keys (ratios measured in one run; absolute figures beside them):
 
@@ -260,6 +264,7 @@ def main():
     ap.add_argument("--out", default=str(ROOT / "results/bench.json"))
     ap.add_argument("--fd-steps", type=int, default=5, help="L-BFGS iterations of the FD/adjoint comparison")
     ap.add_argument("--quick", action="store_true", help="skip the 50k and 100k meshes and K=12")
+    ap.add_argument("--only", choices=["newton"], help="newton: only the default mesh's Newton iteration keys")
     ap.add_argument("--child", nargs="+", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
@@ -274,11 +279,13 @@ def main():
         subject = ROOT / "subjects/S1.yaml"
         # 1. the mesh sweep: Newton iteration vs factorisation at every size ------------------
         sweep = [s for s in SWEEP if not (args.quick and s[0] in ("50k", "100k"))]
+        if args.only == "newton":
+            sweep = [s for s in SWEEP if s[0] == "default"]
         rows = []
         for label, extra in sweep:
             t_mesh = cli("mesh", subject, "-o", tmp / f"mesh_{label}.h5", *extra)
             cli("init-brace", tmp / f"mesh_{label}.h5", "-o", tmp / f"brace_{label}.h5")
-            r = child("engine", tmp / f"brace_{label}.h5", int(label == "default"))
+            r = child("engine", tmp / f"brace_{label}.h5", int(label == "default" and args.only is None))
             r["label"], r["mesh_s"] = label, t_mesh
             rows.append(r)
             print(f"[{time.perf_counter() - t_all:6.0f} s] {label:>7s}: {r['tets']:6d} tets, {r['dofs']:6d} DoFs: "
@@ -301,6 +308,8 @@ def main():
         absolute["newton_iter_wall_s"], absolute["factor_wall_s"] = dflt["newton_iter_wall_s"], dflt["factor_wall_s"]
         absolute["newton_iter_split_wall_s"] = dflt["per_iteration_wall"]
         absolute["tets"], absolute["dofs"], absolute["hessian_nnz"] = dflt["tets"], dflt["dofs"], dflt["nnz"]
+        if args.only == "newton":
+            return finish(args, out, absolute, t_all)
         out["adjoint_over_forward"] = dflt["adjoint_over_forward"]
         for k in ("adjoint_over_forward_range", "forward_warm_s", "forward_warm_iterations", "adjoint_s",
                   "forward_warm_wall_s", "adjoint_wall_s", "cobb_deg", "total_force_N"):
@@ -345,6 +354,10 @@ def main():
                               f"{r['solves']} solves)" if "failed" not in r else f"FAILED after {r['cpu_s']:.1f} s: {r['failed']}")
             print(f"[{time.perf_counter() - t_all:6.0f} s] K={K:2d}: fd {desc(f_)} / adjoint {desc(a)}"
                   + (f" = {f_['cpu_s'] / a['cpu_s']:.2f}" if ok else ""), flush=True)
+    return finish(args, out, absolute, t_all)
+
+
+def finish(args, out, absolute, t_all):
     absolute["bench_wall_s"] = time.perf_counter() - t_all
     absolute["machine"] = {"cpus": os.cpu_count(), "loadavg_at_end": list(os.getloadavg())}
     result = dict(out)
@@ -361,16 +374,19 @@ def main():
         "newton_iter_over_factor_cold": f"mean iteration of the braced solve from rest {1e3 * A['newton_iter_s']:.1f} ms CPU "
                                         f"(PSD iterations, contact re-location, re-assignment passes included; wall "
                                         f"{1e3 * A['newton_iter_wall_s']:.1f} / {1e3 * A['factor_wall_s']:.1f})",
-        "adjoint_over_forward": f"adjoint {1e3 * A['adjoint_s']:.1f} ms / warm forward {1e3 * A['forward_warm_s']:.0f} ms CPU "
-                                f"(range {A['adjoint_over_forward_range'][0]:.3f}-{A['adjoint_over_forward_range'][1]:.3f}; "
-                                f"wall {1e3 * A['adjoint_wall_s']:.1f} / {1e3 * A['forward_warm_wall_s']:.0f})",
-        "optimize_wall_s": f"{A['optimize']['steps']} L-BFGS steps, {A['optimize']['evaluations']} evaluations, "
-                           f"{A['optimize']['cpu_s']:.1f} s CPU",
-        "newton_iter_slope": f"tets {A['newton_iter_slope_tets'][0]}-{A['newton_iter_slope_tets'][1]}; "
-                             f"factorisation alone {A['factor_slope']:.2f}",
-        "peak_rss_gb_100k": f"{A.get('tets_100k', '-')} tets",
     }
-    for K, v in A["fd_vs_adjoint"].items():
+    if args.only is None:
+        beside.update({
+            "adjoint_over_forward": f"adjoint {1e3 * A['adjoint_s']:.1f} ms / warm forward {1e3 * A['forward_warm_s']:.0f} ms CPU "
+                                    f"(range {A['adjoint_over_forward_range'][0]:.3f}-{A['adjoint_over_forward_range'][1]:.3f}; "
+                                    f"wall {1e3 * A['adjoint_wall_s']:.1f} / {1e3 * A['forward_warm_wall_s']:.0f})",
+            "optimize_wall_s": f"{A['optimize']['steps']} L-BFGS steps, {A['optimize']['evaluations']} evaluations, "
+                               f"{A['optimize']['cpu_s']:.1f} s CPU",
+            "newton_iter_slope": f"tets {A['newton_iter_slope_tets'][0]}-{A['newton_iter_slope_tets'][1]}; "
+                                 f"factorisation alone {A['factor_slope']:.2f}",
+            "peak_rss_gb_100k": f"{A.get('tets_100k', '-')} tets",
+        })
+    for K, v in A.get("fd_vs_adjoint", {}).items():
         beside[f"fd_over_adjoint_{K}"] = f"fd {v['fd']['cpu_s']:.1f} s / adjoint {v['adjoint']['cpu_s']:.1f} s CPU " \
                                         f"({args.fd_steps} L-BFGS iterations each; {v['fd']['solves']} / " \
                                         f"{v['adjoint']['solves']} equilibria; per evaluation " \

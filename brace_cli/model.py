@@ -13,8 +13,7 @@ from .energies.joints import joint_terms
 from .energies.loads import applied_force_terms, applied_moment_terms
 from .energies.regularization import regularization_terms
 from .energies.strap import strap_terms
-from .energies.tissue import (UPPER, deformation, element_hessian_blocks, energy_gradient, gradient_keys, kinematics,
-                               shape_gradients, strain_energy_density, tet_reference)
+from .energies.tissue import UPPER, ComponentMajor, element_hessian_blocks, shape_gradients, tet_reference
 from .system import Blocks, Layout, Quantities, State, System, TermEval
 
 
@@ -33,7 +32,7 @@ class TissueTerm:
         a, b = UPPER  # the constant part μ V (g_a·g_b) of the element Hessians
         self.GG = (self.mu_e * self.volume)[:, None] * np.einsum("epj,epj->ep", self.G[:, a], self.G[:, b])
         self.Qe = self.q[self.tets]
-        self.grad_keys = gradient_keys(self.tets)
+        self.cm = ComponentMajor(self.tets, self.Dm_inv, self.volume, self.G)
 
     def static_elements(self):
         return [self.Qe]
@@ -43,19 +42,18 @@ class TissueTerm:
 
     def evaluate(self, Y, state, gradient, hessian, project, prev=None):
         x = Y[self.q]
+        cm = self.cm  # component-major kinematics (energies/tissue.ComponentMajor)
         FJ = prev.info.get("FJ") if prev is not None else None
+        E = prev.info.get("E") if FJ is not None else None  # that energy-only evaluation's: same F, J
+        if FJ is None:
+            FJ = cm.deformation(x)
+            E = cm.energy(FJ, self.mu_e, self.lam_e, self.volume)
         if not (gradient or hessian):  # line-search trials: the energy only (F, J kept for later)
-            FJ = deformation(x, self.tets, self.Dm_inv, self.volume)
-            psi = strain_energy_density(FJ[0], self.mu_e, self.lam_e, J=FJ[1])
-            E = float(np.sum(self.volume * psi))  # inf if an element is inverted (ψ = inf there)
             return TermEval(E, info={"FJ": FJ, "E": E})
-        kin = kinematics(x, self.tets, self.Dm_inv, self.volume, FJ)
-        # the energy-only evaluation's energy is the one of these F, J (same ψ, same sum)
-        E0 = prev.info.get("E") if FJ is not None else None
-        E, g = energy_gradient(kin, self.G, self.tets, self.volume, self.mu_e, self.lam_e, len(x),
-                               energy=E0, keys=self.grad_keys)
         if not np.isfinite(E):
             return TermEval(np.inf)
+        kin = cm.kinematics(FJ)
+        g = cm.gradient(kin, self.mu_e, self.lam_e, len(x))
         ev = TermEval(E, self.q, g, info={"projected": True, "unique_index": True, "kin": kin})
         if hessian:
             ev.hess = self.hessian(ev, Y, state, project)
@@ -63,7 +61,7 @@ class TissueTerm:
 
     def hessian(self, ev, Y, state, project):
         Hb = element_hessian_blocks(*ev.info["kin"], self.G, self.volume, self.mu_e, self.lam_e,
-                                    project=project, GG=self.GG)
+                                    project=project, GG=self.GG, Gt=self.cm.Gt)
         return [(self.Qe, Blocks(Hb, *UPPER, component_major=True), "tissue")]
 
 

@@ -87,6 +87,17 @@ def _cross(a, b, out=None):
     return out
 
 
+def _cross0(a, b, out):
+    """a × b over the first axis (3, …) into ``out`` (3, …): component-major vectors."""
+    np.multiply(a[1], b[2], out=out[0])
+    out[0] -= a[2] * b[1]
+    np.multiply(a[2], b[0], out=out[1])
+    out[1] -= a[0] * b[2]
+    np.multiply(a[0], b[1], out=out[2])
+    out[2] -= a[1] * b[0]
+    return out
+
+
 def _det3(A):
     """det of (..., 3, 3) by the triple product of the rows, a₀·(a₁×a₂)."""
     return np.einsum("...i,...i->...", A[..., 0, :], _cross(A[..., 1, :], A[..., 2, :]))
@@ -304,6 +315,77 @@ def deformation(x, tets, Dm_inv, volume):
     return Ds @ Dm_inv, _element_J(x, tets, volume, Ds)
 
 
+class ComponentMajor:
+    """The tissue kinematics of one mesh in component-major layout: every per-element quantity
+    is stored (3, 3, m) / (3, m) / (m,), so that each arithmetic step runs on contiguous
+    element-long rows (numpy is several times slower on trailing 3×3 axes). The same values
+    as ``deformation``, ``kinematics`` and ``energy_gradient`` (to round-off)."""
+
+    def __init__(self, tets, Dm_inv, volume, G):
+        tets = np.asarray(tets, np.int64)
+        self.m = len(tets)
+        self.tcols = [np.ascontiguousarray(tets[:, a]) for a in range(4)]
+        self.Dc = np.ascontiguousarray(np.moveaxis(Dm_inv, 0, 2))          # Dc[k, j, e] = Dm⁻¹[e, k, j]
+        self.Gt = np.ascontiguousarray(G.transpose(2, 1, 0))               # Gt[j, a, e] = G[e, a, j]
+        self.volume = volume
+        # gradient scatter keys in (a, i, e) order: 3 node + i
+        self.keys = (tets.T[:, None, :] * 3 + np.arange(3)[None, :, None]).ravel()
+
+    def deformation(self, x):
+        """(F, J): F[i, j, e] (3,3,m) = (Ds Dm⁻¹)_ij, J = det Ds / 6V (see ``_element_J``)."""
+        xc = np.ascontiguousarray(np.asarray(x, float).T)                   # (3, n)
+        x0 = xc[:, self.tcols[0]]
+        Ds = np.empty((3, 3, self.m))                                       # Ds[i, k, e]: edge k
+        for k in range(3):
+            np.subtract(xc[:, self.tcols[k + 1]], x0, out=Ds[:, k])
+        F = Ds[:, 0, None, :] * self.Dc[None, 0]
+        F += Ds[:, 1, None, :] * self.Dc[None, 1]
+        F += Ds[:, 2, None, :] * self.Dc[None, 2]
+        e = Ds.transpose(1, 0, 2)                                           # e[k, i, e]: the edges
+        c = _cross0(e[1], e[2], np.empty((3, self.m)))
+        det = e[0][0] * c[0] + e[0][1] * c[1] + e[0][2] * c[2]
+        return F, det / (6.0 * self.volume)
+
+    @staticmethod
+    def energy(FJ, mu, lam, volume):
+        """Σ V ψ (inf if an element has J ≤ 0)."""
+        F, J = FJ
+        ok = J > 0
+        if not np.all(ok):
+            return np.inf
+        lnJ = np.log(J)
+        I1 = np.einsum("ije,ije->e", F, F)
+        psi = 0.5 * mu * (I1 - 3.0) - mu * lnJ + 0.5 * lam * lnJ**2
+        return float(np.sum(volume * psi))
+
+    def kinematics(self, FJ):
+        """(F, J, ok, ln J, F⁻ᵀ) as ``kinematics`` returns them, (m,3,3) views of the
+        component-major arrays."""
+        F, J = FJ
+        ok = J > 0
+        Js = np.where(ok, J, 1.0)
+        cof = np.empty((3, 3, self.m))                                      # cof[r] = f_{r+1} × f_{r+2}
+        _cross0(F[1], F[2], cof[0])
+        _cross0(F[2], F[0], cof[1])
+        _cross0(F[0], F[1], cof[2])
+        cof /= Js
+        return F.transpose(2, 0, 1), J, ok, np.log(Js), cof.transpose(2, 0, 1)
+
+    def gradient(self, kin, mu, lam, n_nodes):
+        """Nodal gradient (n_nodes,3) of Σ V ψ from ``kinematics``: V Σ_j G_aj P_ij."""
+        F, J, ok, lnJ, FiT = kin
+        Fc, Fi = F.transpose(1, 2, 0), FiT.transpose(1, 2, 0)               # (3,3,m), contiguous
+        P = mu * (Fc - Fi) + (lam * lnJ) * Fi
+        if not np.all(ok):
+            P[:, :, ~ok] = 0.0
+        Gt = self.Gt
+        ge = Gt[0][:, None, :] * P[None, :, 0, :]                           # ge[a, i, e]
+        ge += Gt[1][:, None, :] * P[None, :, 1, :]
+        ge += Gt[2][:, None, :] * P[None, :, 2, :]
+        ge *= self.volume
+        return np.bincount(self.keys, ge.ravel(), minlength=3 * n_nodes).reshape(n_nodes, 3)
+
+
 def kinematics(x, tets, Dm_inv, volume, FJ=None):
     """(F, J, ok, ln J, F⁻ᵀ) per element; ln J and F⁻ᵀ are finite placeholders where J ≤ 0.
 
@@ -404,7 +486,7 @@ def _outer_blocks(x, y, a, b):
     return xa[:, None] * yb[None, :]
 
 
-def element_hessian_blocks(F, J, ok, lnJ, FiT, G, volume, mu, lam, project=True, GG=None):
+def element_hessian_blocks(F, J, ok, lnJ, FiT, G, volume, mu, lam, project=True, GG=None, Gt=None):
     """The blocks H_ab (a ≤ b, pairs ``UPPER``) of the element Hessians; H_ba = H_abᵀ.
 
     Returned component-major, (3,3,m,10): ``H[i, k, e, p] = (H_e)_{a_p b_p}[i, k]``, so that
@@ -416,14 +498,16 @@ def element_hessian_blocks(F, J, ok, lnJ, FiT, G, volume, mu, lam, project=True,
     the same matrix as V Bᵀ A B with ``tangent`` (no 9×9 intermediate, no 12×12 product).
     With ``project``, V Bᵀ A⁺ B: A⁺ clamps the negative eigenvalues of A, taken from the
     analytic eigensystem (``_negative_modes``), so H⁺ = H − V Σ_neg ν_k b_k b_kᵀ, b_k = Bᵀ vec(Q_k).
-    Zero where J ≤ 0. ``GG``: μ V (g_a·g_b) (m,10) if precomputed (it does not change).
+    Zero where J ≤ 0. ``GG``: μ V (g_a·g_b) (m,10) if precomputed (it does not change); ``Gt``:
+    G as Gt[j, a, e] (contiguous) if precomputed.
     """
     a, b = UPPER
     m = len(volume)
     Gc = np.moveaxis(G, 2, 0)                                       # (3,m,4): Gc[j,e,a] = G[e,a,j]
     fc = np.moveaxis(FiT, (1, 2), (0, 1))                           # fc[i,j,e] = F⁻ᵀ[e,i,j]
     # node-major u[a, i, e] (4,3,m), so that u[a] / u[b] per pair are contiguous (P,3,m) rows
-    Gt = np.ascontiguousarray(G.transpose(2, 1, 0))                 # Gt[j,a,e] = G[e,a,j]
+    if Gt is None:
+        Gt = np.ascontiguousarray(G.transpose(2, 1, 0))             # Gt[j,a,e] = G[e,a,j]
     u = np.stack([sum(fc[i, j][None, :] * Gt[j] for j in range(3)) for i in range(3)], axis=1)
     lv, cv = lam * volume, (lam * lnJ - mu) * volume
     ua, ub = u[a], u[b]                                              # (P,3,m)
