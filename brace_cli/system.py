@@ -295,19 +295,22 @@ class _Plan:
 
     def __init__(self, slots, bslots, pa, pb, flat):
         self.slots, self.bslots, self.pa, self.pb, self.flat = slots, bslots, pa, pb, flat
-        self.flat_cm = None  # flat in component-major order (Blocks.component_major), when needed
-        self._flat_mem = {}  # flat_cm laid out in a values array's memory order, per axis order
+        self._flat_mem = {}  # flat laid out component-major (3,3,ne,P), in a memory order, per axis order
+
+    def flat_order(self, order):
+        """`flat` in component-major (3,3,ne,P) layout, raveled in the memory order `order` (the
+        axes from slowest to fastest), computed once per order."""
+        idx = self._flat_mem.get(order)
+        if idx is None:
+            cm = np.moveaxis(self.flat, (2, 3), (0, 1))
+            idx = self._flat_mem[order] = np.ascontiguousarray(cm.transpose(order)).ravel()
+        return idx
 
     def flat_like(self, values):
         """(index, values) raveled alike in the memory order of component-major `values`
         (3,3,ne,P) of any axis order (no copy of the values when they are contiguous in it)."""
         order = tuple(int(i) for i in np.argsort([-st for st in values.strides], kind="stable"))
-        if order == (0, 1, 2, 3):
-            return self.flat_cm, values.ravel()
-        idx = self._flat_mem.get(order)
-        if idx is None:
-            idx = self._flat_mem[order] = np.ascontiguousarray(self.flat_cm.reshape(values.shape).transpose(order)).ravel()
-        return idx, values.transpose(order).ravel()
+        return self.flat_order(order), values.transpose(order).ravel()
 
 
 class Assembler:
@@ -418,9 +421,9 @@ class Assembler:
             flat = self._flat(Qs[:, pa], Qs[:, pb])
         plan = _Plan(slots, bslots, pa, pb, flat)
         if component_major:
-            plan.flat_cm = np.ascontiguousarray(np.moveaxis(flat, (2, 3), (0, 1))).ravel()
-            # the tissue's element_hessian_blocks stores its blocks pair-major: that order too
-            plan.flat_like(np.empty(flat.shape[1:2] + (3, 3) + flat.shape[:1]).transpose(1, 2, 3, 0))
+            # the tissue's element_hessian_blocks stores its (3,3,ne,P) blocks pair-major, i.e.
+            # in the memory order (P, 3, 3, ne): that scatter index now, not in the first iteration
+            plan.flat_order((3, 0, 1, 2))
         if isinstance(key, str):
             self.plans[key] = plan
         return plan
@@ -436,9 +439,7 @@ class Assembler:
             plan = self.plan(Q, key, (H.a, H.b))
             if len(plan.bslots):
                 raise RuntimeError("Blocks input is for elements without brace points")
-            if H.component_major:
-                if plan.flat_cm is None:  # the same indices, in the values' order
-                    plan.flat_cm = np.ascontiguousarray(np.moveaxis(plan.flat, (2, 3), (0, 1))).ravel()
+            if H.component_major:  # the same indices, in the values' memory order
                 acc["pairs"].append(plan.flat_like(H.values))
             else:
                 acc["pairs"].append((plan.flat.ravel(), H.values.ravel()))
@@ -485,9 +486,8 @@ class Assembler:
         acc["brace"][np.ix_(idx, idx)] += H
 
     def _finish_plan(self):
-        """Static part of `finish`: per group the bone slots (and δ) of its pairs, the segment
-        offsets into the values buffer, which is allocated once (every entry is overwritten
-        by each `finish`, so nothing carries over from one Hessian to the next)."""
+        """Static part of `finish`: per group the bone slots (and δ) of its pairs, and the
+        segment offsets into the values array."""
         Q = self.S.Q
         groups, off = [], 0
         width = {"f": 3, "b": 6}
@@ -502,12 +502,11 @@ class Assembler:
             off += n1 + n2
         self._groups_plan = groups
         self._rows_offset = off
-        self._vals = np.empty(len(self.targets))
 
     def finish(self, acc, frame, bone_geo, brace_geo):
         """CSC Hessian from the accumulated pair data, brace rows and geometric blocks."""
         Q = self.S.Q
-        if getattr(self, "_vals", None) is None:
+        if getattr(self, "_groups_plan", None) is None:
             self._finish_plan()
         size = 9 * self.npairs + 1
         pdata = None
@@ -522,8 +521,8 @@ class Assembler:
         Pq = pdata[:-1].reshape(self.npairs, 3, 3)
         S, delta = frame.skew(), Q.bone_delta
         nS = -S  # B (−S) = −(B S) exactly
-        buf = self._vals
-        # every segment is written in place into the values buffer, in `targets` order
+        buf = np.empty(len(self.targets))
+        # every segment is written in place into the values array, in `targets` order
         for i, sa, sb, da, db, r, c, o, off, off2 in self._groups_plan:
             m = len(i)
             out = buf[off:off + m * r * c].reshape(m, r, c)
