@@ -13,8 +13,7 @@ from .energies.joints import joint_terms
 from .energies.loads import applied_force_terms, applied_moment_terms
 from .energies.regularization import regularization_terms
 from .energies.strap import strap_terms
-from .energies.tissue import (UPPER, deformation, element_hessian_blocks, energy_gradient, kinematics,
-                               shape_gradients, strain_energy_density, tet_reference)
+from .energies.tissue import UPPER, ComponentMajor, element_hessian_blocks, shape_gradients, tet_reference
 from .system import Blocks, Layout, Quantities, State, System, TermEval
 
 
@@ -33,6 +32,7 @@ class TissueTerm:
         a, b = UPPER  # the constant part μ V (g_a·g_b) of the element Hessians
         self.GG = (self.mu_e * self.volume)[:, None] * np.einsum("epj,epj->ep", self.G[:, a], self.G[:, b])
         self.Qe = self.q[self.tets]
+        self.cm = ComponentMajor(self.tets, self.Dm_inv, self.volume, self.G)
 
     def static_elements(self):
         return [self.Qe]
@@ -42,15 +42,18 @@ class TissueTerm:
 
     def evaluate(self, Y, state, gradient, hessian, project, prev=None):
         x = Y[self.q]
+        cm = self.cm  # component-major kinematics (energies/tissue.ComponentMajor)
         FJ = prev.info.get("FJ") if prev is not None else None
+        E = prev.info.get("E") if FJ is not None else None  # that energy-only evaluation's: same F, J
+        if FJ is None:
+            FJ = cm.deformation(x)
+            E = cm.energy(FJ, self.mu_e, self.lam_e, self.volume)
         if not (gradient or hessian):  # line-search trials: the energy only (F, J kept for later)
-            FJ = deformation(x, self.tets, self.Dm_inv, self.volume)
-            psi = strain_energy_density(FJ[0], self.mu_e, self.lam_e, J=FJ[1])
-            return TermEval(float(np.sum(self.volume * psi)), info={"FJ": FJ})
-        kin = kinematics(x, self.tets, self.Dm_inv, self.volume, FJ)
-        E, g = energy_gradient(kin, self.G, self.tets, self.volume, self.mu_e, self.lam_e, len(x))
+            return TermEval(E, info={"FJ": FJ, "E": E})
         if not np.isfinite(E):
             return TermEval(np.inf)
+        kin = cm.kinematics(FJ)
+        g = cm.gradient(kin, self.mu_e, self.lam_e, len(x))
         ev = TermEval(E, self.q, g, info={"projected": True, "unique_index": True, "kin": kin})
         if hessian:
             ev.hess = self.hessian(ev, Y, state, project)
@@ -58,13 +61,14 @@ class TissueTerm:
 
     def hessian(self, ev, Y, state, project):
         Hb = element_hessian_blocks(*ev.info["kin"], self.G, self.volume, self.mu_e, self.lam_e,
-                                    project=project, GG=self.GG)
+                                    project=project, GG=self.GG, Gt=self.cm.Gt)
         return [(self.Qe, Blocks(Hb, *UPPER, component_major=True), "tissue")]
 
 
 class JointTerm:
     """W_joints: 6-DoF compliant joints; slots pa, pb, ua0..2, ub0..2 carried by the bones."""
     name = "joints"
+    reuses = True  # evaluate(..., prev=): an energy-only evaluation already has the gradient
 
     def __init__(self, Q, trunk, t0, R0):
         a, b = np.asarray(trunk.joint_bone_a), np.asarray(trunk.joint_bone_b)
@@ -81,13 +85,16 @@ class JointTerm:
     def static_elements(self):
         return [self.Qe]
 
-    def evaluate(self, Y, state, gradient, hessian, project):
+    def evaluate(self, Y, state, gradient, hessian, project, prev=None):
+        """`prev`: this term's evaluation (with its gradient) of the same quantity values Y."""
         if len(self.Qe) == 0:
             return TermEval(0.0)
+        if prev is not None and not hessian and prev.info.get("Y") is Y:
+            return prev
         y = Y[self.Qe]
         E, g, H = joint_terms(y[:, 0], y[:, 1], y[:, 2:5], y[:, 5:8], self.kt, self.kr, hessian=hessian)
         return TermEval(float(E.sum()), self.Qe.ravel(), g.reshape(-1, 3),
-                        [(self.Qe, H, "joints")] if hessian else [])
+                        [(self.Qe, H, "joints")] if hessian else [], info={"Y": Y})
 
     def hessian(self, ev, Y, state, project):
         if len(self.Qe) == 0:
@@ -247,6 +254,7 @@ class ContactTerm:
     trunk, and the solve is repeated until no assignment changes (Evaluator.equilibrium).
     """
     name = "contact"
+    reuses = True  # evaluate(..., prev=): an energy-only evaluation already has the gradient
 
     def __init__(self, brace_q, weights, node_q, tets, phi, k_c, layer_depth, slack=0.05, smoothing=0.0):
         self.smoothing = float(smoothing)
@@ -300,16 +308,27 @@ class ContactTerm:
         a[idx] = t_new
         return changed
 
-    def evaluate(self, Y, state, gradient, hessian, project):
+    def evaluate(self, Y, state, gradient, hessian, project, prev=None):
+        """`prev`: this term's evaluation of the same state (an energy-only line-search trial,
+        which computes the gradient too: it is cheap beside locating nothing); reused as is
+        when it was made from the same quantity values Y and the same assignment (checked,
+        since `reassign` may run between the two evaluations)."""
+        if prev is not None and prev.info.get("Y") is Y and np.array_equal(prev.info["assign"], self.assign):
+            self.last = prev.info["result"]
+            if hessian:
+                prev.info["H_e"] = contact_energy.contact_hessian(prev.info["result"])
+                prev.hess = self._hess(prev)
+            return prev
         xn, X = Y[self.node_q], Y[self.bq]
-        r = contact_energy.contact_terms(X, self.w, xn, self.tets, self.phi, self.assign, self.k,
+        assign = self.assign.copy()
+        r = contact_energy.contact_terms(X, self.w, xn, self.tets, self.phi, assign, self.k,
                                          hessian=hessian, smoothing=self.smoothing)
         self.last = r
         act = r["active"]
         Qe = np.concatenate([self.bq[act][:, None], self.node_q[r["tets"]]], axis=1)
         ev = TermEval(float(r["energy"]), Qe.ravel(), r["grad"].reshape(-1, 3),
                       info={"Qe": Qe, "grad_e": r["grad"], "H_e": r.get("H"), "result": r,
-                            "tet": self.assign[act].copy()})
+                            "tet": assign[act], "Y": Y, "assign": assign})
         if hessian:
             ev.hess = self._hess(ev)
         return ev
@@ -321,12 +340,9 @@ class ContactTerm:
         return [(Qe, ev.info["H_e"], ("tets", ev.info["tet"]))] if len(Qe) else []
 
     def hessian(self, ev, Y, state, project):
-        xn, X = Y[self.node_q], Y[self.bq]
-        assign = np.full(len(self.bq), -1)
-        assign[ev.info["result"]["active"]] = ev.info["tet"]  # the evaluation's assignment
-        r = contact_energy.contact_terms(X, self.w, xn, self.tets, self.phi, assign, self.k,
-                                         hessian=True, smoothing=self.smoothing)
-        ev.info["H_e"] = r["H"]
+        # from the evaluation's own active points, tets and barycentrics (its assignment, even
+        # if `reassign` ran since): nothing is located or re-evaluated
+        ev.info["H_e"] = contact_energy.contact_hessian(ev.info["result"])
         return self._hess(ev)
 
 

@@ -409,7 +409,22 @@ class _Plan:
 
     def __init__(self, slots, bslots, pa, pb, flat):
         self.slots, self.bslots, self.pa, self.pb, self.flat = slots, bslots, pa, pb, flat
-        self.flat_cm = None  # flat in component-major order (Blocks.component_major), when needed
+        self._flat_mem = {}  # flat laid out component-major (3,3,ne,P), in a memory order, per axis order
+
+    def flat_order(self, order):
+        """`flat` in component-major (3,3,ne,P) layout, raveled in the memory order `order` (the
+        axes from slowest to fastest), computed once per order."""
+        idx = self._flat_mem.get(order)
+        if idx is None:
+            cm = np.moveaxis(self.flat, (2, 3), (0, 1))
+            idx = self._flat_mem[order] = np.ascontiguousarray(cm.transpose(order)).ravel()
+        return idx
+
+    def flat_like(self, values):
+        """(index, values) raveled alike in the memory order of component-major `values`
+        (3,3,ne,P) of any axis order (no copy of the values when they are contiguous in it)."""
+        order = tuple(int(i) for i in np.argsort([-st for st in values.strides], kind="stable"))
+        return self.flat_order(order), values.transpose(order).ravel()
 
 
 class Assembler:
@@ -531,8 +546,8 @@ class Assembler:
         if isinstance(key, str) and key in self.plans:
             return self.plans[key]
         isb = self.S.Q.kind[Q] == BRACE
-        bslots = np.flatnonzero(np.all(isb, axis=0))
-        slots = np.setdiff1d(np.arange(Q.shape[1]), bslots)
+        allb = np.all(isb, axis=0)
+        bslots, slots = np.flatnonzero(allb), np.flatnonzero(~allb)
         if np.any(isb[:, slots]):
             raise RuntimeError("a brace quantity shares an element slot with other quantities")
         pa, pb = pairs if pairs is not None else np.triu_indices(len(slots))
@@ -549,13 +564,14 @@ class Assembler:
                     known = next((pos for E0, pos in self._static_pairs if E0 is Q), None)
             if component_major:  # both orders of the same indices, one computed
                 cm = self._flat(Qs[:, pa], Qs[:, pb], component_major=True, pos=known)
-                flat = np.moveaxis(cm, (0, 1), (-2, -1))
+                flat = np.ascontiguousarray(np.moveaxis(cm, (0, 1), (-2, -1)))
             else:
                 flat = self._flat(Qs[:, pa], Qs[:, pb], pos=known)
         plan = _Plan(slots, bslots, pa, pb, flat)
         if component_major:
-            plan.flat_cm = (cm if cm is not None else
-                            np.ascontiguousarray(np.moveaxis(flat, (2, 3), (0, 1)))).ravel()
+            # the tissue's element_hessian_blocks stores its (3,3,ne,P) blocks pair-major, i.e.
+            # in the memory order (P, 3, 3, ne): that scatter index now, not in the first iteration
+            plan.flat_order((3, 0, 1, 2))
         if isinstance(key, str):
             self.plans[key] = plan
         return plan
@@ -571,30 +587,44 @@ class Assembler:
             plan = self.plan(Q, key, (H.a, H.b))
             if len(plan.bslots):
                 raise RuntimeError("Blocks input is for elements without brace points")
-            if H.component_major:
-                if plan.flat_cm is None:  # the same indices, in the values' order
-                    plan.flat_cm = np.ascontiguousarray(np.moveaxis(plan.flat, (2, 3), (0, 1))).ravel()
-                acc["pairs"].append((plan.flat_cm, H.values.ravel()))
+            if H.component_major:  # the same indices, in the values' memory order
+                acc["pairs"].append(plan.flat_like(H.values))
             else:
                 acc["pairs"].append((plan.flat.ravel(), H.values.ravel()))
             return
         plan = self.plan(Q, key)
         H5 = H.reshape(ne, k, 3, k, 3)
         s = plan.slots
-        if len(s):  # upper blocks between the non-brace slots
-            Hs = H5[:, s][:, :, :, s].transpose(0, 1, 3, 2, 4)[:, plan.pa, plan.pb]
+        upper, cols = self._slot_indices(k, s, plan.pa, plan.pb)
+        if len(s):  # upper blocks between the non-brace slots, (ne,P,3,3) in one gather
+            Hs = np.take(H.reshape(ne, -1), upper, axis=1)
             acc["pairs"].append((plan.flat.ravel(), Hs.ravel()))
         if len(plan.bslots) == 0:
             return
         Qb = self.S.Q.slot[Q[:, plan.bslots]]                       # brace point indices
         Jb = frame.brace.jacobian(Qb.ravel()).reshape(ne, len(plan.bslots), 3, -1)   # (ne,nbs,3,7)
+        H3 = H.reshape(ne, 3 * k, 3 * k)
         for ia, a in enumerate(plan.bslots):
             JaT = np.swapaxes(Jb[:, ia], 1, 2)                      # (ne,7,3)
             for ib, b in enumerate(plan.bslots):   # brace-brace: Σ J_aᵀ H_ab J_b
                 acc["brace"] += (JaT @ (H5[:, a, :, b, :] @ Jb[:, ib])).sum(axis=0)
             if len(s):                             # brace-other: J_aᵀ H_an per quantity n (7x3)
-                R = JaT[:, None] @ H5[:, a][:, :, s].transpose(0, 2, 1, 3)   # (ne,ns,7,3)
+                R = JaT @ np.take(H3[:, 3 * a:3 * a + 3], cols, axis=2)          # (ne,7,3ns)
+                R = R.reshape(ne, self.nb, len(s), 3).transpose(0, 2, 1, 3)     # (ne,ns,7,3)
                 acc["rq"].append((Q[:, s].ravel(), R.reshape(-1, self.nb, 3)))
+
+    def _slot_indices(self, k, s, pa, pb):
+        """For elements of k slots with non-brace slots s and their pairs (pa, pb): the flat
+        positions in a (3k,3k) element matrix of the upper blocks (P,3,3), and the columns
+        (3 len(s),) of the slots s (memoised: a few element layouts only)."""
+        memo = self.__dict__.setdefault("_slot_memo", {})
+        key = (k, s.tobytes(), np.asarray(pa).tobytes(), np.asarray(pb).tobytes())
+        if key not in memo:
+            i3 = np.arange(3)
+            rows = 3 * s[pa][:, None, None] + i3[None, :, None]         # (P,3,1)
+            cols = 3 * s[pb][:, None, None] + i3[None, None, :]         # (P,1,3)
+            memo[key] = ((rows * 3 * k + cols).ravel(), (3 * s[:, None] + i3).ravel())
+        return memo[key]
 
     def add_dof(self, acc, idx, H):
         """A Hessian written directly on brace DoFs (W_reg)."""
@@ -603,36 +633,94 @@ class Assembler:
             raise RuntimeError("DoF-space Hessian terms are supported on the brace DoFs only")
         acc["brace"][np.ix_(idx, idx)] += H
 
+    def _finish_plan(self):
+        """Static part of `finish`: per group the bone slots (and δ) of its pairs, and the
+        segment offsets into the values array."""
+        Q = self.S.Q
+        groups, off = [], 0
+        width = {"f": 3, "b": 6}
+        for g, i in self.groups.items():
+            sa = Q.slot[self.qa[i]] if g[0] == "b" else None
+            sb = Q.slot[self.qb[i]] if g[1] == "b" else None
+            da = Q.bone_delta[sa][:, None, None] if sa is not None else None
+            db = Q.bone_delta[sb][:, None, None] if sb is not None else None
+            r, c = width[g[0]], width[g[1]]
+            n1, n2 = len(i) * r * c, len(self.offdiag[g]) * r * c
+            groups.append((i, sa, sb, da, db, r, c, self.offdiag[g], off, off + n1))
+            off += n1 + n2
+        self._groups_plan = groups
+        self._rows_offset = off
+
     def finish(self, acc, frame, bone_geo, brace_geo):
         """CSC Hessian from the accumulated pair data, brace rows and geometric blocks."""
         Q = self.S.Q
+        if getattr(self, "_groups_plan", None) is None:
+            self._finish_plan()
         size = 9 * self.npairs + 9  # and the trash block
-        pdata = np.zeros(size)
+        pdata = None
         for flat, vals in acc["pairs"]:
-            pdata += np.bincount(flat, vals, minlength=size)
+            c = np.bincount(flat, vals, minlength=size)
+            if pdata is None:
+                pdata = c
+            else:
+                pdata += c
+        if pdata is None:
+            pdata = np.zeros(size)
         Pq = pdata[:-9].reshape(self.npairs, 3, 3)
         S, delta = frame.skew(), Q.bone_delta
-        vals = []
-        for g, i in self.groups.items():
-            M = Pq[i]
-            if g[0] == "b":
-                sa = Q.slot[self.qa[i]]
-                M = _bone_left(M, S[sa], delta[sa])
-            if g[1] == "b":
-                sb = Q.slot[self.qb[i]]
-                M = _bone_right(M, S[sb], delta[sb])
-            vals += [M.ravel(), M[self.offdiag[g]].ravel()]
+        nS = -S  # B (−S) = −(B S) exactly
+        buf = np.empty(len(self.targets))
+        # every segment is written in place into the values array, in `targets` order
+        for i, sa, sb, da, db, r, c, o, off, off2 in self._groups_plan:
+            m = len(i)
+            out = buf[off:off + m * r * c].reshape(m, r, c)
+            if sa is None and sb is None:
+                np.take(Pq, i, axis=0, out=out)
+            elif sb is None:                    # J_aᵀ B = [δ_a B; S_a B]
+                M = Pq[i]
+                np.multiply(da, M, out=out[:, :3])
+                np.matmul(S[sa], M, out=out[:, 3:])
+            elif sa is None:                    # B J_b = [δ_b B, −B S_b]
+                M = Pq[i]
+                np.multiply(db, M, out=out[:, :, :3])
+                np.matmul(M, nS[sb], out=out[:, :, 3:])
+            else:
+                M = _bone_left(Pq[i], S[sa], delta[sa])
+                np.multiply(db, M, out=out[:, :, :3])
+                np.matmul(M, nS[sb], out=out[:, :, 3:])
+            np.take(out, o, axis=0, out=buf[off2:off2 + len(o) * r * c].reshape(len(o), r, c))
+        off = self._rows_offset
         if self.nb:
-            Rq = np.zeros((Q.n, self.nb, 3))
+            Rq = None
             for idx, R in acc["rq"]:
-                Rq += _sum_rows(idx, R, Q.n)
-            Rf = Rq[Q.idx_free].ravel()                                  # (nf,7,3)
-            Rb = _bone_right(Rq[Q.idx_bone], S, delta).ravel()          # (nb,7,6)
-            vals += [Rf, Rf, Rb, Rb]  # rows, and the mirrored columns
-        vals.append(bone_geo.ravel())
+                t = _sum_rows(idx, R, Q.n)
+                if Rq is None:
+                    Rq = t
+                else:
+                    Rq += t
+            if Rq is None:
+                Rq = np.zeros((Q.n, self.nb, 3))
+            nf, nbq = len(Q.idx_free), len(Q.idx_bone)
+            k = nf * self.nb * 3
+            np.take(Rq, Q.idx_free, axis=0, out=buf[off:off + k].reshape(nf, self.nb, 3))    # (nf,7,3)
+            buf[off + k:off + 2 * k] = buf[off:off + k]   # rows, and the mirrored columns
+            off += 2 * k
+            k = nbq * self.nb * 6
+            Rb = buf[off:off + k].reshape(nbq, self.nb, 6)                                   # (nb,7,6)
+            Rqb = Rq[Q.idx_bone]
+            np.multiply(delta[:, None, None], Rqb, out=Rb[:, :, :3])
+            np.matmul(Rqb, nS, out=Rb[:, :, 3:])
+            buf[off + k:off + 2 * k] = buf[off:off + k]
+            off += 2 * k
+        k = bone_geo.size
+        buf[off:off + k] = bone_geo.ravel()
+        off += k
         if self.nb:
-            vals.append((acc["brace"] + brace_geo).ravel())
-        data = np.bincount(self.targets, np.concatenate(vals), minlength=self.pattern.nnz + 1)
+            buf[off:off + self.nb * self.nb] = (acc["brace"] + brace_geo).ravel()
+            off += self.nb * self.nb
+        if off != len(buf):
+            raise RuntimeError("Hessian values do not match the assembly targets (assembly bug)")
+        data = np.bincount(self.targets, buf, minlength=self.pattern.nnz + 1)
         return self.pattern.matrix(data)
 
 
