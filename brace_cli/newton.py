@@ -10,11 +10,18 @@ whose energy is fixed (no contact re-assignment) a full step may raise W once on
 overshoots in W yet converges in fewer iterations than the halved one.
 """
 import logging
+import os
 import time
 from dataclasses import dataclass, field
 
-import numpy as np
-from sksparse.cholmod import CholmodNotPositiveDefiniteError, analyze
+# CHOLMOD 3 (SuiteSparse 5, Debian 12) copies supernodes with a fixed 4-thread OpenMP team,
+# whatever OMP_NUM_THREADS says; on a 2-core machine those threads spin and take the cores from
+# OpenBLAS's dense kernels. Capping OpenMP before libgomp loads (with sksparse, just below) made a
+# 50k-tet factorisation 0.41-0.46 s -> 0.25-0.29 s wall (docs/solver.md). A user's own setting wins.
+os.environ.setdefault("OMP_THREAD_LIMIT", "1")
+
+import numpy as np  # noqa: E402
+from sksparse.cholmod import CholmodNotPositiveDefiniteError, analyze  # noqa: E402
 
 from .errors import ConvergenceError
 
