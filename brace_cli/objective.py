@@ -20,11 +20,9 @@ import time
 
 import numpy as np
 
-from sksparse.cholmod import CholmodNotPositiveDefiniteError
-
 from .cobb import cobb_angle, cobb_angle_fixed
 from .errors import ConvergenceError, InputError
-from .newton import Factorizer, SolverSettings, solve
+from .newton import CholmodNotPositiveDefiniteError, Factorizer, SolverSettings, solve
 from .system import _sum_rows
 
 
