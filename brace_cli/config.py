@@ -10,6 +10,7 @@ from pathlib import Path
 
 import yaml
 
+from .anatomy import VERTEBRAE
 from .errors import ConfigError
 
 PIPELINE_DIR = Path(__file__).resolve().parent.parent / "pipelines"
@@ -142,12 +143,11 @@ LIMITS = {
     "optimizer.ftol": (0.0, None, False, False, ""),
     "gradient.fd_eps": (0.0, 0.1, True, False, "design units"),
 }
-VERTEBRAE = tuple([f"T{i}" for i in range(1, 13)] + [f"L{i}" for i in range(1, 6)])
 COMPONENTS = ("vertebrae", "ribs", "sternum", "pelvis", "tissue", "brace")
 CHOICES = {
     "tissue.model": ("neohookean-logJ",),
-    "design.brace_bottom": VERTEBRAE,
-    "design.brace_top": VERTEBRAE,
+    "design.brace_bottom": tuple(VERTEBRAE),
+    "design.brace_top": tuple(VERTEBRAE),
     "brace.quadrature": ("centroid", "3point"),
     "gradient.fd_scheme": ("forward", "central"),
     "gradient.fd_solve": ("fresh", "warm"),

@@ -265,7 +265,6 @@ class ContactTerm:
         self.assign = np.full(len(brace_q), -1)
         self.slack = float(slack)
         self.max_moves = 4  # tets a point may visit within one equilibrium (see reassign)
-        self.last = None
 
     def static_elements(self):
         return []  # dynamic; the pattern covers it (dense brace rows + the tets' own blocks)
@@ -314,7 +313,6 @@ class ContactTerm:
         when it was made from the same quantity values Y and the same assignment (checked,
         since `reassign` may run between the two evaluations)."""
         if prev is not None and prev.info.get("Y") is Y and np.array_equal(prev.info["assign"], self.assign):
-            self.last = prev.info["result"]
             if hessian:
                 prev.info["H_e"] = contact_energy.contact_hessian(prev.info["result"])
                 prev.hess = self._hess(prev)
@@ -323,7 +321,6 @@ class ContactTerm:
         assign = self.assign.copy()
         r = contact_energy.contact_terms(X, self.w, xn, self.tets, self.phi, assign, self.k,
                                          hessian=hessian, smoothing=self.smoothing)
-        self.last = r
         act = r["active"]
         Qe = np.concatenate([self.bq[act][:, None], self.node_q[r["tets"]]], axis=1)
         ev = TermEval(float(r["energy"]), Qe.ravel(), r["grad"].reshape(-1, 3),

@@ -174,9 +174,7 @@ class Evaluator:
         t = m.trunk
         R = state.R[t.spine_bone_index]
         psi, i, j = cobb_angle(R, t.endplate_sup, t.endplate_inf)
-        ev = self.evaluation(state)
-        if m.with_brace:  # total_force and pressure read the contact term's last result
-            m.contact.last = ev["evals"]["contact"].info["result"]
+        ev = self.evaluation(state)  # total_force and pressure read this evaluation
         terms = ev["terms"]
         W_contact = terms.get("contact", 0.0)
         out = {"cobb_rest_deg": math.degrees(self.psi0), "cobb_deg": math.degrees(psi),
@@ -189,15 +187,32 @@ class Evaluator:
         out["_ends"] = (i, j)
         return out
 
+    def _contact_result(self):
+        """The contact term's result in the last equilibrium's (or metrics') evaluation."""
+        c_ev = self._last[2]["evals"].get("contact") if self._last is not None else None
+        return c_ev.info["result"] if c_ev is not None else None
+
     def total_force(self):
-        c = getattr(self.model, "contact", None)
-        if c is None or c.last is None:
-            return 0.0
-        return float(c.last["total_force"])
+        r = self._contact_result()
+        return 0.0 if r is None else float(r["total_force"])
 
     def pressure(self):
-        c = self.model.contact
-        return np.asarray(c.last["pressure"]) if c.last is not None else None
+        r = self._contact_result()
+        return None if r is None else np.asarray(r["pressure"])
+
+    def snapshot(self):
+        """What a detour (other designs solved, e.g. finite differences) changes: the design,
+        the contact assignment, the current state and its evaluation; for `restore`."""
+        c = getattr(self.model, "contact", None)
+        p = self.model.brace_map.p.copy() if self.model.with_brace else None
+        return p, (c.assign.copy() if c is not None else None), self.state, self._last
+
+    def restore(self, snap):
+        p, assign, self.state, self._last = snap
+        if p is not None:
+            self.model.set_design(p)
+        if assign is not None:
+            self.model.contact.assign[:] = assign
 
     # -- objective and gradient ------------------------------------------------------------
     def objective(self, state, ends=None):
@@ -284,7 +299,7 @@ def design_force_jacobian(model, ev):
 
 
 def design_mixed(model, ev, v):
-    """vᵀ ∂²W/∂x∂p = −vᵀ ∂f/∂p from a `keep=True, hessian=True` evaluation `ev`.
+    """vᵀ ∂²W/∂x∂p = −vᵀ ∂f/∂p from a `hessian=True` evaluation `ev`.
 
     Σ_b δg_b·∂X_b/∂p + g_b·(∂²X_b/∂q∂p v_q), δg = H_e J_e v over the elements that touch
     the brace (contact, strap): W depends on p only through the brace points X_b.

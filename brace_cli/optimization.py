@@ -1,7 +1,7 @@
 """Bounded L-BFGS over the brace design (scipy L-BFGS-B), adjoint or finite-difference gradients.
 
-One equilibrium solve per objective evaluation, warm-started from the last equilibrium. The
-end vertebrae of the Cobb angle are re-chosen at every evaluation and held fixed within it.
+One equilibrium solve per objective evaluation, started from the first design's equilibrium
+moved by its first-order prediction (`DesignProblem._solve`). The end vertebrae of the Cobb angle are re-chosen at every evaluation and held fixed within it.
 """
 import logging
 import time
@@ -17,12 +17,10 @@ HISTORY_COLUMNS = ("objective", "cobb_deg", "force_N", "gradient_norm", "seconds
 
 
 class DesignProblem:
-    def __init__(self, evaluator, method="adjoint", fd_eps=1e-4, fd_scheme="forward", fd_solve="fresh",
-                 progress=None):
+    def __init__(self, evaluator, method="adjoint", fd_eps=1e-4, fd_scheme="forward", fd_solve="fresh"):
         self.ev = evaluator
         self.method = method
         self.eps, self.scheme, self.fd_solve = float(fd_eps), fd_scheme, fd_solve
-        self.progress = progress
         self.evaluations = 0
         self.cache = {}
         self.last = None
@@ -105,8 +103,7 @@ class DesignProblem:
         costs what a design evaluation costs (the paper's baseline). "warm": Newton starts from
         the base equilibrium and its contact assignment and reuses its factorisation, about a
         fifth of a fresh solve: the cheapest finite differences this engine can do."""
-        contact = getattr(self.ev.model, "contact", None)
-        base_assign = contact.assign.copy() if contact is not None else None
+        base = self.ev.snapshot()  # design, contact assignment, state and its evaluation
         if self.fd_solve == "fresh" and self.anchor is None:  # a one-off gradient (sweep)
             self._set_anchor(base_state)
 
@@ -114,8 +111,7 @@ class DesignProblem:
             if self.fd_solve == "fresh":
                 s = self._solve(q)
             else:
-                if contact is not None:
-                    contact.assign[:] = base_assign
+                self.ev.restore(base)  # from the base equilibrium and its assignment
                 s, _ = self.ev.equilibrium(q, state=base_state)
             return self.ev.objective(s, ends)[0]
 
@@ -127,18 +123,12 @@ class DesignProblem:
                 g[i] = (L_at(p + e) - L_at(p - e)) / (2 * self.eps)
             else:
                 g[i] = (L_at(p + e) - L0) / self.eps
-        # back to the base equilibrium: design, contact assignment and the evaluation that
-        # total_force()/pressure() read
-        self.ev.model.set_design(p)
-        if contact is not None:
-            contact.assign[:] = base_assign
-        self.ev.state = base_state
-        self.ev.evaluation(base_state)
+        self.ev.restore(base)  # back to the base equilibrium (what metrics and pressure read)
         return g
 
 
 def optimize(evaluator, p0, bounds, method="adjoint", options=None, fd_eps=1e-4, fd_scheme="forward",
-             on_step=None, fd_solve="fresh"):
+             fd_solve="fresh", on_step=None):
     """Returns dict with p, history rows, message, converged, counts."""
     opt = options or {}
     prob = DesignProblem(evaluator, method, fd_eps, fd_scheme, fd_solve)
@@ -173,7 +163,7 @@ def optimize(evaluator, p0, bounds, method="adjoint", options=None, fd_eps=1e-4,
                    options={"maxiter": int(opt.get("max_iterations", 40)),
                             "maxfun": int(opt.get("max_evaluations", 80)),
                             "gtol": float(opt.get("gtol", 1e-5)), "ftol": float(opt.get("ftol", 1e-7))})
-    # final equilibrium at the optimum (warm)
+    # final equilibrium at the optimum (cached when it was the last evaluation)
     p = np.clip(to_p(res.x), bounds[:, 0], bounds[:, 1])
     L, g = prob.value_and_grad(p)
     return {"p": p, "history": np.array(history), "message": str(res.message),

@@ -741,13 +741,13 @@ class System:
                 term.prepare(self.assembler)
 
     # -- evaluation ------------------------------------------------------------------------
-    def evaluate(self, state, gradient=True, hessian=False, project=True, keep=False, prev=None):
+    def evaluate(self, state, gradient=True, hessian=False, project=True, prev=None):
         """Energy (inf if a term is undefined), gradient g_x, Hessian (CSC) when asked.
 
         The returned dict keeps what `hessian(ev, project)` needs to build the Hessian later
         from this evaluation without recomputing it (the Newton solver decides projected or
-        exact only once it has seen the residual). `keep` is accepted for compatibility: the
-        quantity-space pieces (evals, frame, gy) are always returned. `prev`: an energy-only
+        exact only once it has seen the residual); the quantity-space pieces (evals, frame, gy) are
+        always returned. `prev`: an energy-only
         evaluation of the same state (a line-search trial), whose work terms may reuse.
         """
         if prev is not None and prev["state"] is not state:

@@ -62,7 +62,7 @@ def test_brace_is_a_free_body(work):
         st = State(f["state/brace/dofs"][()], f["state/bones/translation"][()],
                    f["state/bones/rotation"][()], f["state/tissue/nodes"][()])
         model.contact.assign[:] = f["state/brace/contact_tet"][()]
-    ev = model.system.evaluate(st, gradient=True, keep=True)
+    ev = model.system.evaluate(st, gradient=True)
     c = ev["evals"]["contact"]
     brace_slots = np.isin(c.grad_index, model.brace_quad_q)
     f_on_brace = -c.grad[brace_slots].sum(axis=0)          # contact force on the brace
@@ -198,7 +198,7 @@ def test_design_derivative_of_forces_taylor(work):
     rng = np.random.default_rng(3)
     v = rng.normal(size=model.layout.n)
     p0 = model.brace_map.p.copy()
-    ev = sysm.evaluate(st, gradient=True, hessian=True, project=False, keep=True)
+    ev = sysm.evaluate(st, gradient=True, hessian=True, project=False)
     code = design_mixed(model, ev, v)
     d = rng.normal(size=len(p0)) * np.r_[[0.01] * 3, [0.005] * 3]
     exact = code @ d

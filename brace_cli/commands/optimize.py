@@ -39,8 +39,7 @@ def command(input_file, output, method, pipeline, overrides):
 
         g = cfg["gradient"]
         res = optimize(ev, b["design_initial"], b["design_bounds"], method, cfg["optimizer"],
-                       g["fd_eps"], g["fd_scheme"], on_step=on_step,
-                       fd_solve=g["fd_solve"])
+                       g["fd_eps"], g["fd_scheme"], g["fd_solve"], on_step=on_step)
         p, state, metrics, L, grad = res["last"]
         metrics["newton_iterations"] = ev.info.iterations
         metrics["residual_N"] = ev.info.residual_N
