@@ -382,11 +382,6 @@ def _bone_left(B, S, d):
     return np.concatenate([d[:, None, None] * B, S @ B], axis=1)
 
 
-def _bone_right(B, S, d):
-    """B J_b (m,r,6) for bone quantities b and blocks B (m,r,3)."""
-    return np.concatenate([d[:, None, None] * B, -(B @ S)], axis=2)
-
-
 @dataclass
 class Blocks:
     """Symmetric element Hessians given by their 3×3 blocks H_ab for slot pairs a ≤ b

@@ -273,8 +273,8 @@ def test_locator_matches_brute_force(sphere, deform):
     assert np.array_equal(ti, ti2) and np.array_equal(bary, bary2)
 
 
-def test_locator_candidate_subset_and_escalation(sphere):
-    """Only candidate tets are reported; k0=1 forces the k-escalation path, same answer."""
+def test_locator_candidate_subset(sphere):
+    """Only candidate tets are reported, and every point inside one is found in it."""
     _, nodes, tets, phi = sphere
     x = _bend(nodes)
     cand = surface_layer_tets(tets, phi, 0.02)
@@ -282,11 +282,10 @@ def test_locator_candidate_subset_and_escalation(sphere):
     q = rng.uniform(x.min(0), x.max(0), (1500, 3))
     inside = _brute_force_contains(x, tets, q)
     in_cand = inside[:, cand].any(axis=1)
-    for k0 in (16, 1):
-        ti, _ = TetLocator(tets, cand, k0=k0).locate(x, q)
-        assert np.array_equal(ti >= 0, in_cand)
-        hit = np.flatnonzero(ti >= 0)
-        assert np.all(np.isin(ti[hit], cand)) and np.all(inside[hit, ti[hit]])
+    ti, _ = TetLocator(tets, cand).locate(x, q)
+    assert np.array_equal(ti >= 0, in_cand)
+    hit = np.flatnonzero(ti >= 0)
+    assert np.all(np.isin(ti[hit], cand)) and np.all(inside[hit, ti[hit]])
     assert (~in_cand & inside.any(axis=1)).sum() > 50       # deep points were excluded
 
 

@@ -374,3 +374,22 @@ def test_cantilever_euler_bernoulli():
     deflection = -u.reshape(-1, 3)[tip, 2].mean()
     eb = P * L**3 / (3 * E * h**4 / 12)
     assert abs(deflection / eb - 1) < 0.05, deflection / eb
+
+
+@pytest.mark.parametrize("project", [False, True])
+@pytest.mark.parametrize("kind", KINDS)
+def test_element_hessians_equal_V_Bt_A_B(kind, project):
+    """The closed-form element Hessians (and their PSD projection from the analytic
+    eigensystem) equal V Bᵀ A B with the 9×9 tangent A = ∂P/∂F (projected by eigh)."""
+    rng, X, tets, Dm_inv, V, x = setup_case("random_tets", kind)
+    mu, lam = 3.0e3, 4.0e4
+    _, _, H = T.neohookean(x, tets, Dm_inv, V, mu, lam, hessian=True, project=project)
+    F = T.deformation_gradient(x, tets, Dm_inv)
+    A = T.tangent(F, mu, lam, project=project)                       # (m,9,9), 3i + j
+    G = T.shape_gradients(Dm_inv)                                    # (m,4,3): ∂b_a/∂X_j
+    B = np.zeros((len(tets), 9, 12))                                  # B_{3i+j, 3a+k} = δ_ik G_aj
+    for i in range(3):
+        for a in range(4):
+            B[:, 3 * i:3 * i + 3, 3 * a + i] = G[:, a, :]
+    ref = V[:, None, None] * (np.swapaxes(B, 1, 2) @ A @ B)
+    assert np.allclose(H, ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max())

@@ -294,17 +294,14 @@ class TetLocator:
     * choice: among the containing tets, the one with the largest ``min_a b_a`` (most
       interior), ties to the smallest global tet index — deterministic, and it matters only for
       points on shared faces/edges/nodes (within ``tol``), where φ is continuous anyway.
-
-    ``k0`` is accepted for compatibility (an older k-nearest-centroid broad phase).
     """
 
-    def __init__(self, tets, candidate_tets=None, *, k0=8, tol=1e-9):
+    def __init__(self, tets, candidate_tets=None, *, tol=1e-9):
         self.tets = np.ascontiguousarray(tets, dtype=np.int64)
         if candidate_tets is None:
             candidate_tets = np.arange(len(self.tets))
         self.candidates = np.unique(np.asarray(candidate_tets, dtype=np.int64))
         self.cand_nodes = self.tets[self.candidates]
-        self.k0 = int(k0)
         self.tol = float(tol)
 
     def locate(self, x_nodes, q):

@@ -280,27 +280,18 @@ def neohookean(x, tets, Dm_inv, volume, mu, lam, hessian=False, project=True):
     return energy, grad, H
 
 
-def gradient_keys(tets):
-    """Scatter keys (4m·3,) of ``energy_gradient``'s element gradients: 3 node + component."""
-    return (np.asarray(tets, np.int64).reshape(-1, 1) * 3 + np.arange(3)).ravel()
-
-
-def energy_gradient(kin, G, tets, volume, mu, lam, n_nodes, energy=None, keys=None):
+def energy_gradient(kin, G, tets, volume, mu, lam, n_nodes):
     """Energy (inf if an element has J ≤ 0) and nodal gradient (n_nodes,3) from ``kinematics``.
 
-    mu, lam are (m,) arrays; G from :func:`shape_gradients`. ``energy``: the energy of these
-    kinematics if already known (an energy-only evaluation of the same state, from the same
-    F and J: the same value); ``keys``: ``gradient_keys(tets)`` if precomputed.
+    mu, lam are (m,) arrays; G from :func:`shape_gradients`.
     """
     F, J, ok, lnJ, FiT = kin
-    if energy is None:
-        psi = strain_energy_density(F, mu, lam, J=J)
-        energy = float(np.sum(volume * psi)) if np.all(ok) else np.inf
+    psi = strain_energy_density(F, mu, lam, J=J)
+    energy = float(np.sum(volume * psi)) if np.all(ok) else np.inf
     P = mu[:, None, None] * (F - FiT) + (lam * lnJ)[:, None, None] * FiT
     P[~ok] = 0.0
     ge = volume[:, None, None] * (G @ np.swapaxes(P, 1, 2))  # (m,4,3): V Σ_j G_aj P_ij
-    if keys is None:
-        keys = gradient_keys(tets)
+    keys = (np.asarray(tets, np.int64).reshape(-1, 1) * 3 + np.arange(3)).ravel()  # 3 node + component
     grad = np.bincount(keys, ge.ravel(), minlength=3 * n_nodes).reshape(n_nodes, 3)
     return energy, grad
 
