@@ -147,10 +147,11 @@ def child_engine(path, with_adjoint):
     sysm = model.system
     # one full Newton iteration at the equilibrium, piece by piece (as in the converged part of
     # every solve): exact Hessian from the state's evaluation, factorisation, back-substitution,
-    # an energy-only line-search trial and the accepted point's gradient (medians of 7; the
-    # factorisation: the median of all timed ones, so the ratio is 1 + the rest / factorisation)
+    # the line search's one trial, evaluated with its gradient (the next residual) as Newton
+    # does with the exact Hessian (medians of 7; the factorisation: the median of all timed
+    # ones, so the ratio is 1 + the rest / factorisation)
     ev0 = ev.evaluation(state)
-    pieces = {k: [] for k in ("assembly", "factor", "solve", "line_search", "gradient")}
+    pieces = {k: [] for k in ("assembly", "factor", "solve", "line_search")}
     for _ in range(7):
         with Clock() as a:
             H = sysm.hessian(ev0, project=False)
@@ -160,10 +161,8 @@ def child_engine(path, with_adjoint):
             dx = -F(ev0["grad"])
         with Clock() as ls:
             trial = sysm.apply(state, dx)
-            et = sysm.evaluate(trial, gradient=False)
-        with Clock() as g:
-            sysm.evaluate(trial, gradient=True, prev=et)
-        for k, c in zip(pieces, (a, f, b, ls, g)):
+            sysm.evaluate(trial, gradient=True)
+        for k, c in zip(pieces, (a, f, b, ls)):
             pieces[k].append(c.cpu)
     fac_cpu += pieces["factor"]
     terms = term_costs(sysm, state, model)

@@ -387,19 +387,32 @@ def design_transform(points, p, heights, center_x):
 # ---------------------------------------------------------------------------------------------
 
 
-def _axis_rot(axis, a, order):
-    """order-th derivative in a of the rotation about coordinate axis (0=x, 1=y, 2=z).
+def _axis_rots(axis, a, scale=1.0):
+    """The rotation about coordinate axis `axis` (0=x, 1=y, 2=z) by angle a, and its first two
+    derivatives in a, each times scale**order: (3,3,3), [order].
 
     d/da of (cos a, sin a) is (−sin a, cos a), i.e. a phase shift by π/2 per order.
     """
-    c, s = np.cos(a + order * np.pi / 2), np.sin(a + order * np.pi / 2)
-    M = np.zeros((3, 3))
+    ph = a + np.arange(3) * (np.pi / 2)
+    c, s = np.cos(ph) * scale ** np.arange(3), np.sin(ph) * scale ** np.arange(3)
+    M = np.zeros((3, 3, 3))
     i, j = [(1, 2), (2, 0), (0, 1)][axis]  # plane of the rotation, right-handed
-    M[i, i] = M[j, j] = c
-    M[i, j], M[j, i] = -s, s
-    if order == 0:
-        M[axis, axis] = 1.0
+    M[:, i, i] = M[:, j, j] = c
+    M[:, i, j], M[:, j, i] = -s, s
+    M[0, axis, axis] = 1.0
     return M
+
+
+def _derivative_orders():
+    """Factor orders (z, y, x, hinge) of G, ∂G/∂v_k and ∂²G/∂v_k∂v_l for v = (θx, θy, θz, α)."""
+    factor_of_var = [2, 1, 0, 3]  # θx -> Rx (third factor), θy -> Ry, θz -> Rz, α -> hinge
+    o1 = np.zeros((4, 4), int)
+    o1[np.arange(4), factor_of_var] = 1
+    o2 = o1[:, None, :] + o1[None, :, :]
+    return o1, o2
+
+
+_ORDERS1, _ORDERS2 = _derivative_orders()
 
 
 def _half_rotations(theta, alpha, sigma):
@@ -408,37 +421,16 @@ def _half_rotations(theta, alpha, sigma):
     Returns G0 (3,3), G1 (4,3,3), G2 (4,4,3,3) with the 4 variables (θx, θy, θz, α).
     Each factor depends on one variable, so a mixed derivative is the product with the
     differentiated factors in place: ∂^m(ABCD) = A^(m_a) B^(m_b) C^(m_c) D^(m_d); the hinge
-    factor picks up (σ/2)^m by the chain rule.
+    factor picks up (σ/2)^m by the chain rule. All products (A^(i) B^(j)) (C^(k) D^(l)) of
+    orders ≤ 2 are formed at once (81 small products: cheaper than picking the 15 needed).
     """
-    factors = [(2, theta[2], 1.0), (1, theta[1], 1.0), (0, theta[0], 1.0), (1, 0.5 * sigma * alpha, 0.5 * sigma)]
-    var_of_factor = [2, 1, 0, 3]  # factor order Rz, Ry, Rx, hinge -> variable index
-    # each factor's derivatives of order 0..2, and the products of leading factors, computed
-    # once (the 15 products share them; the same operations in the same order as one by one)
-    D = [[sc ** o * _axis_rot(ax, a, o) for o in range(3)] for ax, a, sc in factors]
-    lead = {(): np.eye(3)}
-
-    def prod(orders):  # orders[v] = derivative order in variable v
-        key = ()
-        M = lead[key]
-        for f, v in enumerate(var_of_factor):
-            key = key + (orders[v],)
-            if key not in lead:
-                lead[key] = M @ D[f][orders[v]]
-            M = lead[key]
-        return M
-
-    G0 = prod([0, 0, 0, 0])
-    G1 = np.empty((4, 3, 3))
-    G2 = np.empty((4, 4, 3, 3))
-    for k in range(4):
-        o = [0] * 4
-        o[k] = 1
-        G1[k] = prod(o)
-        for l in range(k, 4):
-            o2 = list(o)
-            o2[l] += 1
-            G2[k, l] = G2[l, k] = prod(o2)
-    return G0, G1, G2
+    Rz, Ry, Rx = (_axis_rots(ax, theta[ax]) for ax in (2, 1, 0))
+    Rh = _axis_rots(1, 0.5 * sigma * alpha, 0.5 * sigma)
+    P = np.einsum("aij,bjk->abik", Rz, Ry).reshape(9, 3, 3) @ np.einsum("aij,bjk->abik", Rx, Rh).reshape(9, 1, 3, 3)
+    P = P.reshape(3, 3, 3, 3, 3, 3).transpose(2, 3, 0, 1, 4, 5)  # P[oz, oy, ox, oh]
+    G1 = P[_ORDERS1[:, 0], _ORDERS1[:, 1], _ORDERS1[:, 2], _ORDERS1[:, 3]]
+    G2 = P[_ORDERS2[..., 0], _ORDERS2[..., 1], _ORDERS2[..., 2], _ORDERS2[..., 3]]
+    return P[0, 0, 0, 0], G1, G2
 
 
 def _sigma(half):

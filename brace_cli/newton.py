@@ -157,9 +157,11 @@ def _pcg(A, b, M, rtol, max_iterations, slack=1e3):
     return (x if _norm(r) <= rtol * nb else None), max_iterations
 
 
-def _line_search(system, state, dx, E0, slope, r, s, relax, alpha=1.0):
+def _line_search(system, state, dx, E0, slope, r, s, relax, alpha=1.0, gradient_first=False):
     """Backtracking (halving) from `alpha` until W satisfies Armijo's sufficient decrease:
-    (trial state, its energy-only evaluation, alpha, trials), or (None, None, alpha, trials).
+    (trial state, its evaluation, alpha, trials), or (None, None, alpha, trials). Trials are
+    energy-only, except the first with `gradient_first` (near equilibrium the full step is
+    taken, and its gradient, the next residual, costs less in the same evaluation).
 
     `relax`: the full step is taken whenever its energy is defined, even if W rises (the
     watchdog, Chamberlain et al. 1982: `solve` checks it one step later). Near equilibrium,
@@ -168,14 +170,15 @@ def _line_search(system, state, dx, E0, slope, r, s, relax, alpha=1.0):
     trials = 0
     for _ in range(s.max_halvings):
         trial = system.apply(state, alpha * dx)
-        ev_t = system.evaluate(trial, gradient=False)  # energy only
+        ev_t = system.evaluate(trial, gradient=gradient_first and trials == 0)
         trials += 1
         Et = ev_t["energy"]
         if np.isfinite(Et):
             if Et <= E0 + s.armijo * alpha * slope or (relax and alpha == 1.0):
                 return trial, ev_t, alpha, trials
             if abs(Et - E0) <= 1e-12 * max(abs(E0), 1.0):
-                ev_t = system.evaluate(trial, gradient=True, prev=ev_t)
+                if "grad" not in ev_t:
+                    ev_t = system.evaluate(trial, gradient=True, prev=ev_t)
                 if np.max(np.abs(ev_t["grad"])) < r:
                     ev_t["accepted"] = True
                     return trial, ev_t, alpha, trials
@@ -258,7 +261,8 @@ def solve(system, state, settings=None, factorizer=None, label="equilibrium", re
             exact = False
         E0 = ev["energy"]
         trial, ev_t, alpha, trials = _line_search(system, state, dx, E0, slope, r, s,
-                                                  relax=s.watchdog and refresh is None and watch is None)
+                                                  relax=s.watchdog and refresh is None and watch is None,
+                                                  gradient_first=exact)
         if watch is not None and (ev_t is None or ev_t["energy"] > watch[4]):
             # the step after a relaxed one did not bring W below the checkpoint's sufficient
             # decrease: back to the checkpoint, and the usual backtracking from α = 1/2 there

@@ -59,6 +59,8 @@ class Layout:
         self.node_dof = np.full(nn, -1)
         self.node_dof[self.node_free] = start + 3 * np.arange(self.node_free.sum())
         self.n = start + 3 * int(self.node_free.sum())
+        self._free_bones, self._free_nodes = np.flatnonzero(self.bone_free), np.flatnonzero(self.node_free)
+        self._n_free_bones = len(self._free_bones)
 
     def groups(self):
         """First DoF of each DoF group (the brace, each free bone, each free node), ascending."""
@@ -68,18 +70,17 @@ class Layout:
     def apply(self, state, dx, node_bone, node_local):
         """State after the step dx (incremental chart for bone rotations)."""
         s = state.copy()
-        if self.n_brace:
-            s.q = s.q + dx[:self.n_brace]
-        b = np.flatnonzero(self.bone_free)
-        if len(b):
-            d = dx[self.bone_dof[b][:, None] + np.arange(6)]
-            s.t[b] += d[:, :3]
-            s.R[b] = exp_so3(d[:, 3:]) @ s.R[b]
-        f = np.flatnonzero(self.node_free)
-        if len(f):
-            s.x[f] += dx[self.node_dof[f][:, None] + np.arange(3)]
-        attached = node_bone >= 0
-        if attached.any():
+        nb, start = self.n_brace, self.n_brace + 6 * self._n_free_bones
+        if nb:
+            s.q = s.q + dx[:nb]
+        if start > nb:  # the bone DoFs are one block, 6 per free bone in bone order
+            d = dx[nb:start].reshape(-1, 6)
+            s.t[self._free_bones] += d[:, :3]
+            s.R[self._free_bones] = exp_so3(d[:, 3:]) @ s.R[self._free_bones]
+        if self.n > start:  # then 3 per free node, in node order
+            s.x[self._free_nodes] += dx[start:].reshape(-1, 3)
+        attached = np.flatnonzero(node_bone >= 0)
+        if len(attached):
             nbone = node_bone[attached]
             s.x[attached] = s.t[nbone] + np.einsum("nij,nj->ni", s.R[nbone], node_local[attached])
         return s

@@ -8,8 +8,9 @@ from brace_cli.newton import SolverSettings, solve
 
 class Separable:
     """W(x) = Σ f(x_i), f(x) = sqrt(1 + x²) − 1: Newton's full step maps x to −x³, so from
-    |x| > 1 it overshoots and W rises. `accepted`: the states whose gradient was evaluated
-    (the start and every accepted step); `trials`: every state evaluated."""
+    |x| > 1 it overshoots and W rises. `accepted`: the states Newton stepped from (a Hessian
+    was built there: the start and every accepted step but the converged one); `trials`:
+    every state evaluated."""
 
     def __init__(self):
         self.factorizer, self.accepted, self.trials = None, [], []
@@ -18,11 +19,11 @@ class Separable:
         self.trials.append(float(x[0]))
         out = {"energy": float(np.sum(np.sqrt(1 + x * x) - 1)), "state": x}
         if gradient:
-            self.accepted.append(float(x[0]))
             out["grad"] = x / np.sqrt(1 + x * x)
         return out
 
     def hessian(self, ev, project=True):
+        self.accepted.append(float(ev["state"][0]))
         return sp.csc_matrix(sp.diags((1 + ev["state"] ** 2) ** -1.5))
 
     def apply(self, x, dx):
