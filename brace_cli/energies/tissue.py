@@ -496,21 +496,25 @@ def element_hessian_blocks(F, J, ok, lnJ, FiT, G, volume, mu, lam, project=True,
     m = len(volume)
     Gc = np.moveaxis(G, 2, 0)                                       # (3,m,4): Gc[j,e,a] = G[e,a,j]
     fc = np.moveaxis(FiT, (1, 2), (0, 1))                           # fc[i,j,e] = F⁻ᵀ[e,i,j]
-    # node-major u[a, i, e] (4,3,m), so that u[a] / u[b] per pair are contiguous (P,3,m) rows
     if Gt is None:
         Gt = np.ascontiguousarray(G.transpose(2, 1, 0))             # Gt[j,a,e] = G[e,a,j]
-    u = np.stack([sum(fc[i, j][None, :] * Gt[j] for j in range(3)) for i in range(3)], axis=1)
+    # node-major u[a, i, e] = Σ_j F⁻ᵀ_ij G_aj (4,3,m): u[a] is a contiguous (3,m) row block
+    u = np.einsum("ije,jae->aie", fc, Gt)
     lv, cv = lam * volume, (lam * lnJ - mu) * volume
-    ua, ub = u[a], u[b]                                              # (P,3,m)
-    lua, cub = ua * lv, ub * cv
+    # the per-element factors applied to the 4 node vectors, not to the 10 pair copies
+    lu, cu, du = u * lv, u * cv, u * (lv - cv)
     # pair-major storage Hp[p, i, k, e] (C order), returned as the (3,3,m,P) view H: per pair
-    # λV u_a u_bᵀ − cV u_b u_aᵀ, written in place (no (3,3,m,P) temporaries)
+    # λV u_a u_bᵀ − cV u_b u_aᵀ, written in place (no (3,3,m,P) temporaries); for a = b this is
+    # (λ − c)V u_a u_aᵀ, one product
     Hp = np.empty((len(a), 3, 3, m))
     tmp = np.empty((3, 3, m))
-    for p in range(len(a)):
-        np.multiply(lua[p][:, None], ub[p][None, :], out=Hp[p])
-        np.multiply(cub[p][:, None], ua[p][None, :], out=tmp)
-        Hp[p] -= tmp
+    for p, (pa, pb) in enumerate(zip(a, b)):
+        if pa == pb:
+            np.multiply(du[pa, :, None], u[pa, None, :], out=Hp[p])
+        else:
+            np.multiply(lu[pa, :, None], u[pb, None, :], out=Hp[p])
+            np.multiply(cu[pb, :, None], u[pa, None, :], out=tmp)
+            Hp[p] -= tmp
     if GG is None:
         GG = (mu * volume)[:, None] * np.einsum("epj,epj->ep", G[:, a], G[:, b])
     GGt = GG.T
