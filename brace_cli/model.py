@@ -32,7 +32,7 @@ class TissueTerm:
         a, b = UPPER  # the constant part μ V (g_a·g_b) of the element Hessians
         self.GG = (self.mu_e * self.volume)[:, None] * np.einsum("epj,epj->ep", self.G[:, a], self.G[:, b])
         self.Qe = self.q[self.tets]
-        self.cm = ComponentMajor(self.tets, self.Dm_inv, self.volume, self.G)
+        self.cm = ComponentMajor(self.tets, self.Dm_inv, self.volume, self.G, len(self.q))
 
     def static_elements(self):
         return [self.Qe]
@@ -53,7 +53,7 @@ class TissueTerm:
         if not np.isfinite(E):
             return TermEval(np.inf)
         kin = cm.kinematics(FJ)
-        g = cm.gradient(kin, self.mu_e, self.lam_e, len(x))
+        g = cm.gradient(kin, self.mu_e, self.lam_e)
         ev = TermEval(E, self.q, g, info={"projected": True, "unique_index": True, "kin": kin})
         if hessian:
             ev.hess = self.hessian(ev, Y, state, project)

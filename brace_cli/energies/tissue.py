@@ -17,6 +17,7 @@ slot-major: index 3*a + i for local node a (tet column order) and coordinate i.
 from __future__ import annotations
 
 import numpy as np
+from scipy import sparse
 
 __all__ = [
     "MODEL",
@@ -312,26 +313,30 @@ class ComponentMajor:
     element-long rows (numpy is several times slower on trailing 3×3 axes). The same values
     as ``deformation``, ``kinematics`` and ``energy_gradient`` (to round-off)."""
 
-    def __init__(self, tets, Dm_inv, volume, G):
+    def __init__(self, tets, Dm_inv, volume, G, n_nodes):
         tets = np.asarray(tets, np.int64)
         self.m = len(tets)
-        self.tcols = [np.ascontiguousarray(tets[:, a]) for a in range(4)]
+        self.tT = np.ascontiguousarray(tets.T)                              # (4, m)
         self.Dc = np.ascontiguousarray(np.moveaxis(Dm_inv, 0, 2))          # Dc[k, j, e] = Dm⁻¹[e, k, j]
         self.Gt = np.ascontiguousarray(G.transpose(2, 1, 0))               # Gt[j, a, e] = G[e, a, j]
         self.volume = volume
-        # gradient scatter keys in (a, i, e) order: 3 node + i
-        self.keys = (tets.T[:, None, :] * 3 + np.arange(3)[None, :, None]).ravel()
+        # gradient scatter in (a, i, e) order to 3 node + i, times V: a sparse matvec sums the
+        # same products in the same order as V-scaling then np.bincount, ~1.7x faster
+        keys = (tets.T[:, None, :] * 3 + np.arange(3)[None, :, None]).ravel()
+        self.scatter = sparse.csr_matrix((np.broadcast_to(volume, (4, 3, self.m)).ravel(), (keys, np.arange(len(keys)))),
+                                         shape=(3 * n_nodes, len(keys)))
 
     def deformation(self, x):
         """(F, J): F[i, j, e] (3,3,m) = (Ds Dm⁻¹)_ij, J = det Ds / 6V (see ``_element_J``)."""
         xc = np.ascontiguousarray(np.asarray(x, float).T)                   # (3, n)
-        x0 = xc[:, self.tcols[0]]
-        Ds = np.empty((3, 3, self.m))                                       # Ds[i, k, e]: edge k
-        for k in range(3):
-            np.subtract(xc[:, self.tcols[k + 1]], x0, out=Ds[:, k])
-        F = Ds[:, 0, None, :] * self.Dc[None, 0]
-        F += Ds[:, 1, None, :] * self.Dc[None, 1]
-        F += Ds[:, 2, None, :] * self.Dc[None, 2]
+        X = np.take(xc, self.tT, axis=1)                                    # X[i, a, e]; take: ~4x faster than xc[:, tT]
+        Ds = X[:, 1:] - X[:, :1]                                            # Ds[i, k, e]: edge k
+        # F = Σ_k Ds[:, k] Dm⁻¹[k, :], into F with one temporary (fresh (3,3,m) products cost)
+        F, tmp = np.empty((3, 3, self.m)), np.empty((3, 3, self.m))
+        np.multiply(Ds[:, 0, None, :], self.Dc[None, 0], out=F)
+        for k in (1, 2):
+            np.multiply(Ds[:, k, None, :], self.Dc[None, k], out=tmp)
+            F += tmp
         e = Ds.transpose(1, 0, 2)                                           # e[k, i, e]: the edges
         c = _cross0(e[1], e[2], np.empty((3, self.m)))
         det = e[0][0] * c[0] + e[0][1] * c[1] + e[0][2] * c[2]
@@ -362,19 +367,17 @@ class ComponentMajor:
         cof /= Js
         return F.transpose(2, 0, 1), J, ok, np.log(Js), cof.transpose(2, 0, 1)
 
-    def gradient(self, kin, mu, lam, n_nodes):
+    def gradient(self, kin, mu, lam):
         """Nodal gradient (n_nodes,3) of Σ V ψ from ``kinematics``: V Σ_j G_aj P_ij."""
         F, J, ok, lnJ, FiT = kin
         Fc, Fi = F.transpose(1, 2, 0), FiT.transpose(1, 2, 0)               # (3,3,m), contiguous
-        P = mu * (Fc - Fi) + (lam * lnJ) * Fi
+        P = np.subtract(Fc, Fi)                                             # μ (F − F⁻ᵀ) + λ ln J F⁻ᵀ
+        P *= mu
+        P += Fi * (lam * lnJ)
         if not np.all(ok):
             P[:, :, ~ok] = 0.0
-        Gt = self.Gt
-        ge = Gt[0][:, None, :] * P[None, :, 0, :]                           # ge[a, i, e]
-        ge += Gt[1][:, None, :] * P[None, :, 1, :]
-        ge += Gt[2][:, None, :] * P[None, :, 2, :]
-        ge *= self.volume
-        return np.bincount(self.keys, ge.ravel(), minlength=3 * n_nodes).reshape(n_nodes, 3)
+        ge = np.einsum("jae,ije->aie", self.Gt, P)                          # ge[a, i, e] = Σ_j G_aj P_ij
+        return (self.scatter @ ge.ravel()).reshape(-1, 3)                   # Σ over elements of V ge
 
 
 def kinematics(x, tets, Dm_inv, volume, FJ=None):
