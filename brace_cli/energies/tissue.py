@@ -439,20 +439,18 @@ def _negative_modes(F, lnJ, mu, lam):
     (e_i e_jᵀ ± e_j e_iᵀ)/√2 (eigenvalue μ ∓ c/(σ_i σ_j)), and diag(e) with e an eigenvector of
     diag(μ − c/σ_i²) + λ d dᵀ. Per pair at most one of ± is negative: μ − |c|/(σ_i σ_j).
 
-    Returns (nu (m,3), Q (m,3,3,3)): the pair modes' eigenvalue clamped to ≤ 0 (0: nothing to
-    remove) and eigenvector for all elements (dense: most elements under compression have
-    negative twist modes), and a list of (element indices, eigenvalue < 0, Q) for the rare
+    Returns (nu (m,3), U, V, s (m,), rare): the pair modes' eigenvalue clamped to ≤ 0 (0: nothing
+    to remove) for all elements (dense: most elements under compression have negative twist
+    modes), their eigenvectors Q_n = U_i V_jᵀ/√2 + s U_j V_iᵀ (n = (i, j) in ``PAIR_MODES``, s = ±1/√2;
+    see ``_pair_mode_vectors``), and a list of (element indices, eigenvalue < 0, Q) for the rare
     negative diagonal modes.
     """
     w, V = _sym_eig3(np.swapaxes(F, 1, 2) @ F)
     sig = np.sqrt(np.maximum(w, 0.0))
     U = (F @ V) / sig[:, None, :]
     c = lam * lnJ - mu
-    sgn = np.where(c > 0, 1.0, -1.0)[:, None, None] / np.sqrt(2.0)  # + : "flip" mode, − : "twist" mode
-    pairs = ((0, 1), (0, 2), (1, 2))
-    nu = np.stack([np.minimum(mu - np.abs(c) / (sig[:, i] * sig[:, j]), 0.0) for i, j in pairs], axis=1)
-    Q = np.stack([U[:, :, i, None] * V[:, None, :, j] / np.sqrt(2.0) + sgn * U[:, :, j, None] * V[:, None, :, i]
-                  for i, j in pairs], axis=1)
+    sgn = np.where(c > 0, 1.0, -1.0) / np.sqrt(2.0)  # + : "flip" mode, − : "twist" mode
+    nu = np.stack([np.minimum(mu - np.abs(c) / (sig[:, i] * sig[:, j]), 0.0) for i, j in PAIR_MODES], axis=1)
     rare = []
     diag = mu[:, None] - c[:, None] / sig ** 2
     e = np.flatnonzero(np.any(diag < 0, axis=1))  # strong stretch only; else diag + λddᵀ is PSD
@@ -466,18 +464,30 @@ def _negative_modes(F, lnJ, mu, lam):
             if len(neg):
                 ee = e[neg]
                 rare.append((ee, ev[neg, k], (U[ee] * EV[neg, None, :, k]) @ np.swapaxes(V[ee], 1, 2)))
-    return nu, Q, rare
+    return nu, U, V, sgn, rare
 
 
 #: The 10 node pairs (a, b), a ≤ b, of a tetrahedron: the blocks a symmetric element Hessian needs.
 UPPER = (np.array([0, 0, 0, 0, 1, 1, 1, 2, 2, 3]), np.array([0, 1, 2, 3, 1, 2, 3, 2, 3, 3]))
 
 
-def _outer_blocks(x, y, a, b):
-    """Blocks x_a y_bᵀ for the node pairs (a[p], b[p]) in component-major layout (3,3,m,P),
-    from component-major node vectors x, y (3,m,4)."""
-    xa, yb = x[:, :, a], y[:, :, b]
-    return xa[:, None] * yb[None, :]
+#: The singular-value pairs (i, j) of the pair modes of ``_negative_modes``.
+PAIR_MODES = ((0, 1), (0, 2), (1, 2))
+
+
+def _pair_mode_vectors(U, V, sgn, Gt, scale):
+    """b_n = Bᵀ vec(Q_n) times ``scale`` (m,3), for the pair modes Q_n of ``_negative_modes``,
+    node-major component-major b[n][a, r, e] (4,3,m) without forming Q:
+    b_a = Q g_a = U_i (V_j·g_a)/√2 + s U_j (V_i·g_a)."""
+    Uc = U.transpose(1, 2, 0)                                       # Uc[r, k, e] = U[e, r, k]
+    # (einsum is ~10x slower on a strided operand: contiguous copies first)
+    gv = np.einsum("jae,jke->kae", Gt, np.ascontiguousarray(V.transpose(1, 2, 0)))   # gv[k, a, e] = V_k · g_a
+    out = []
+    for n, (i, j) in enumerate(PAIR_MODES):
+        b = Uc[None, :, i] * (gv[j] * (scale[:, n] / np.sqrt(2.0)))[:, None]
+        b += Uc[None, :, j] * (gv[i] * (scale[:, n] * sgn))[:, None]
+        out.append(b)
+    return out
 
 
 def element_hessian_blocks(F, J, ok, lnJ, FiT, G, volume, mu, lam, project=True, GG=None, Gt=None):
@@ -497,8 +507,8 @@ def element_hessian_blocks(F, J, ok, lnJ, FiT, G, volume, mu, lam, project=True,
     """
     a, b = UPPER
     m = len(volume)
-    Gc = np.moveaxis(G, 2, 0)                                       # (3,m,4): Gc[j,e,a] = G[e,a,j]
-    fc = np.moveaxis(FiT, (1, 2), (0, 1))                           # fc[i,j,e] = F⁻ᵀ[e,i,j]
+    fc = np.ascontiguousarray(np.moveaxis(FiT, (1, 2), (0, 1)))     # fc[i,j,e] = F⁻ᵀ[e,i,j] (no copy
+    # from ComponentMajor.kinematics; einsum is ~10x slower on a strided operand)
     if Gt is None:
         Gt = np.ascontiguousarray(G.transpose(2, 1, 0))             # Gt[j,a,e] = G[e,a,j]
     # node-major u[a, i, e] = Σ_j F⁻ᵀ_ij G_aj (4,3,m): u[a] is a contiguous (3,m) row block
@@ -510,6 +520,7 @@ def element_hessian_blocks(F, J, ok, lnJ, FiT, G, volume, mu, lam, project=True,
     # λV u_a u_bᵀ − cV u_b u_aᵀ, written in place (no (3,3,m,P) temporaries); for a = b this is
     # (λ − c)V u_a u_aᵀ, one product
     Hp = np.empty((len(a), 3, 3, m))
+    H = Hp.transpose(1, 2, 3, 0)                                    # (3,3,m,P) view
     tmp = np.empty((3, 3, m))
     for p, (pa, pb) in enumerate(zip(a, b)):
         if pa == pb:
@@ -523,16 +534,15 @@ def element_hessian_blocks(F, J, ok, lnJ, FiT, G, volume, mu, lam, project=True,
     GGt = GG.T
     for i in range(3):
         Hp[:, i, i] += GGt
-    H = Hp.transpose(1, 2, 3, 0)                                    # (3,3,m,P) view
     if project:
-        # − V Σ ν b bᵀ over the negative modes (ν < 0), as + Σ b' b'ᵀ with b' = √(−Vν) b
+        # − V Σ ν b bᵀ over the negative modes (ν < 0), as + Σ b' b'ᵀ with b' = √(−Vν) b, per pair
+        # in place like the products above
         Fs = np.where(ok[:, None, None], F, np.eye(3))  # J ≤ 0 is zeroed below anyway
-        nu, Q, rare = _negative_modes(Fs, lnJ, mu, lam)
-        wgt = np.sqrt(-volume[:, None] * nu)
-        for n in range(3):
-            qc = np.moveaxis(Q[:, n] * wgt[:, n, None, None], (1, 2), (0, 1))   # (3,3,m)
-            bm = np.stack([sum(qc[i, j][:, None] * Gc[j] for j in range(3)) for i in range(3)])
-            H += _outer_blocks(bm, bm, a, b)
+        nu, U, V, sgn, rare = _negative_modes(Fs, lnJ, mu, lam)
+        for bm in _pair_mode_vectors(U, V, sgn, Gt, np.sqrt(-volume[:, None] * nu)):
+            for p, (pa, pb) in enumerate(zip(a, b)):
+                np.multiply(bm[pa, :, None], bm[pb, None, :], out=tmp)
+                Hp[p] += tmp
         for e, nu_e, Q_e in rare:
             be = _mode_vectors(Q_e, G[e]) * np.sqrt(-volume[e] * nu_e)[:, None, None]
             H[:, :, e] += np.moveaxis(np.einsum("epi,epk->epik", be[:, a], be[:, b]), (2, 3), (0, 1))
