@@ -17,6 +17,7 @@ slot-major: index 3*a + i for local node a (tet column order) and coordinate i.
 from __future__ import annotations
 
 import numpy as np
+from scipy import sparse
 
 __all__ = [
     "MODEL",
@@ -312,26 +313,30 @@ class ComponentMajor:
     element-long rows (numpy is several times slower on trailing 3×3 axes). The same values
     as ``deformation``, ``kinematics`` and ``energy_gradient`` (to round-off)."""
 
-    def __init__(self, tets, Dm_inv, volume, G):
+    def __init__(self, tets, Dm_inv, volume, G, n_nodes):
         tets = np.asarray(tets, np.int64)
         self.m = len(tets)
-        self.tcols = [np.ascontiguousarray(tets[:, a]) for a in range(4)]
+        self.tT = np.ascontiguousarray(tets.T)                              # (4, m)
         self.Dc = np.ascontiguousarray(np.moveaxis(Dm_inv, 0, 2))          # Dc[k, j, e] = Dm⁻¹[e, k, j]
         self.Gt = np.ascontiguousarray(G.transpose(2, 1, 0))               # Gt[j, a, e] = G[e, a, j]
         self.volume = volume
-        # gradient scatter keys in (a, i, e) order: 3 node + i
-        self.keys = (tets.T[:, None, :] * 3 + np.arange(3)[None, :, None]).ravel()
+        # gradient scatter in (a, i, e) order to 3 node + i, times V: a sparse matvec sums the
+        # same products in the same order as V-scaling then np.bincount, ~1.7x faster
+        keys = (tets.T[:, None, :] * 3 + np.arange(3)[None, :, None]).ravel()
+        self.scatter = sparse.csr_matrix((np.broadcast_to(volume, (4, 3, self.m)).ravel(), (keys, np.arange(len(keys)))),
+                                         shape=(3 * n_nodes, len(keys)))
 
     def deformation(self, x):
         """(F, J): F[i, j, e] (3,3,m) = (Ds Dm⁻¹)_ij, J = det Ds / 6V (see ``_element_J``)."""
         xc = np.ascontiguousarray(np.asarray(x, float).T)                   # (3, n)
-        x0 = xc[:, self.tcols[0]]
-        Ds = np.empty((3, 3, self.m))                                       # Ds[i, k, e]: edge k
-        for k in range(3):
-            np.subtract(xc[:, self.tcols[k + 1]], x0, out=Ds[:, k])
-        F = Ds[:, 0, None, :] * self.Dc[None, 0]
-        F += Ds[:, 1, None, :] * self.Dc[None, 1]
-        F += Ds[:, 2, None, :] * self.Dc[None, 2]
+        X = np.take(xc, self.tT, axis=1)                                    # X[i, a, e]; take: ~4x faster than xc[:, tT]
+        Ds = X[:, 1:] - X[:, :1]                                            # Ds[i, k, e]: edge k
+        # F = Σ_k Ds[:, k] Dm⁻¹[k, :], into F with one temporary (fresh (3,3,m) products cost)
+        F, tmp = np.empty((3, 3, self.m)), np.empty((3, 3, self.m))
+        np.multiply(Ds[:, 0, None, :], self.Dc[None, 0], out=F)
+        for k in (1, 2):
+            np.multiply(Ds[:, k, None, :], self.Dc[None, k], out=tmp)
+            F += tmp
         e = Ds.transpose(1, 0, 2)                                           # e[k, i, e]: the edges
         c = _cross0(e[1], e[2], np.empty((3, self.m)))
         det = e[0][0] * c[0] + e[0][1] * c[1] + e[0][2] * c[2]
@@ -362,19 +367,17 @@ class ComponentMajor:
         cof /= Js
         return F.transpose(2, 0, 1), J, ok, np.log(Js), cof.transpose(2, 0, 1)
 
-    def gradient(self, kin, mu, lam, n_nodes):
+    def gradient(self, kin, mu, lam):
         """Nodal gradient (n_nodes,3) of Σ V ψ from ``kinematics``: V Σ_j G_aj P_ij."""
         F, J, ok, lnJ, FiT = kin
         Fc, Fi = F.transpose(1, 2, 0), FiT.transpose(1, 2, 0)               # (3,3,m), contiguous
-        P = mu * (Fc - Fi) + (lam * lnJ) * Fi
+        P = np.subtract(Fc, Fi)                                             # μ (F − F⁻ᵀ) + λ ln J F⁻ᵀ
+        P *= mu
+        P += Fi * (lam * lnJ)
         if not np.all(ok):
             P[:, :, ~ok] = 0.0
-        Gt = self.Gt
-        ge = Gt[0][:, None, :] * P[None, :, 0, :]                           # ge[a, i, e]
-        ge += Gt[1][:, None, :] * P[None, :, 1, :]
-        ge += Gt[2][:, None, :] * P[None, :, 2, :]
-        ge *= self.volume
-        return np.bincount(self.keys, ge.ravel(), minlength=3 * n_nodes).reshape(n_nodes, 3)
+        ge = np.einsum("jae,ije->aie", self.Gt, P)                          # ge[a, i, e] = Σ_j G_aj P_ij
+        return (self.scatter @ ge.ravel()).reshape(-1, 3)                   # Σ over elements of V ge
 
 
 def kinematics(x, tets, Dm_inv, volume, FJ=None):
@@ -436,20 +439,18 @@ def _negative_modes(F, lnJ, mu, lam):
     (e_i e_jᵀ ± e_j e_iᵀ)/√2 (eigenvalue μ ∓ c/(σ_i σ_j)), and diag(e) with e an eigenvector of
     diag(μ − c/σ_i²) + λ d dᵀ. Per pair at most one of ± is negative: μ − |c|/(σ_i σ_j).
 
-    Returns (nu (m,3), Q (m,3,3,3)): the pair modes' eigenvalue clamped to ≤ 0 (0: nothing to
-    remove) and eigenvector for all elements (dense: most elements under compression have
-    negative twist modes), and a list of (element indices, eigenvalue < 0, Q) for the rare
+    Returns (nu (m,3), U, V, s (m,), rare): the pair modes' eigenvalue clamped to ≤ 0 (0: nothing
+    to remove) for all elements (dense: most elements under compression have negative twist
+    modes), their eigenvectors Q_n = U_i V_jᵀ/√2 + s U_j V_iᵀ (n = (i, j) in ``PAIR_MODES``, s = ±1/√2;
+    see ``_pair_mode_vectors``), and a list of (element indices, eigenvalue < 0, Q) for the rare
     negative diagonal modes.
     """
     w, V = _sym_eig3(np.swapaxes(F, 1, 2) @ F)
     sig = np.sqrt(np.maximum(w, 0.0))
     U = (F @ V) / sig[:, None, :]
     c = lam * lnJ - mu
-    sgn = np.where(c > 0, 1.0, -1.0)[:, None, None] / np.sqrt(2.0)  # + : "flip" mode, − : "twist" mode
-    pairs = ((0, 1), (0, 2), (1, 2))
-    nu = np.stack([np.minimum(mu - np.abs(c) / (sig[:, i] * sig[:, j]), 0.0) for i, j in pairs], axis=1)
-    Q = np.stack([U[:, :, i, None] * V[:, None, :, j] / np.sqrt(2.0) + sgn * U[:, :, j, None] * V[:, None, :, i]
-                  for i, j in pairs], axis=1)
+    sgn = np.where(c > 0, 1.0, -1.0) / np.sqrt(2.0)  # + : "flip" mode, − : "twist" mode
+    nu = np.stack([np.minimum(mu - np.abs(c) / (sig[:, i] * sig[:, j]), 0.0) for i, j in PAIR_MODES], axis=1)
     rare = []
     diag = mu[:, None] - c[:, None] / sig ** 2
     e = np.flatnonzero(np.any(diag < 0, axis=1))  # strong stretch only; else diag + λddᵀ is PSD
@@ -463,18 +464,30 @@ def _negative_modes(F, lnJ, mu, lam):
             if len(neg):
                 ee = e[neg]
                 rare.append((ee, ev[neg, k], (U[ee] * EV[neg, None, :, k]) @ np.swapaxes(V[ee], 1, 2)))
-    return nu, Q, rare
+    return nu, U, V, sgn, rare
 
 
 #: The 10 node pairs (a, b), a ≤ b, of a tetrahedron: the blocks a symmetric element Hessian needs.
 UPPER = (np.array([0, 0, 0, 0, 1, 1, 1, 2, 2, 3]), np.array([0, 1, 2, 3, 1, 2, 3, 2, 3, 3]))
 
 
-def _outer_blocks(x, y, a, b):
-    """Blocks x_a y_bᵀ for the node pairs (a[p], b[p]) in component-major layout (3,3,m,P),
-    from component-major node vectors x, y (3,m,4)."""
-    xa, yb = x[:, :, a], y[:, :, b]
-    return xa[:, None] * yb[None, :]
+#: The singular-value pairs (i, j) of the pair modes of ``_negative_modes``.
+PAIR_MODES = ((0, 1), (0, 2), (1, 2))
+
+
+def _pair_mode_vectors(U, V, sgn, Gt, scale):
+    """b_n = Bᵀ vec(Q_n) times ``scale`` (m,3), for the pair modes Q_n of ``_negative_modes``,
+    node-major component-major b[n][a, r, e] (4,3,m) without forming Q:
+    b_a = Q g_a = U_i (V_j·g_a)/√2 + s U_j (V_i·g_a)."""
+    Uc = U.transpose(1, 2, 0)                                       # Uc[r, k, e] = U[e, r, k]
+    # (einsum is ~10x slower on a strided operand: contiguous copies first)
+    gv = np.einsum("jae,jke->kae", Gt, np.ascontiguousarray(V.transpose(1, 2, 0)))   # gv[k, a, e] = V_k · g_a
+    out = []
+    for n, (i, j) in enumerate(PAIR_MODES):
+        b = Uc[None, :, i] * (gv[j] * (scale[:, n] / np.sqrt(2.0)))[:, None]
+        b += Uc[None, :, j] * (gv[i] * (scale[:, n] * sgn))[:, None]
+        out.append(b)
+    return out
 
 
 def element_hessian_blocks(F, J, ok, lnJ, FiT, G, volume, mu, lam, project=True, GG=None, Gt=None):
@@ -494,38 +507,42 @@ def element_hessian_blocks(F, J, ok, lnJ, FiT, G, volume, mu, lam, project=True,
     """
     a, b = UPPER
     m = len(volume)
-    Gc = np.moveaxis(G, 2, 0)                                       # (3,m,4): Gc[j,e,a] = G[e,a,j]
-    fc = np.moveaxis(FiT, (1, 2), (0, 1))                           # fc[i,j,e] = F⁻ᵀ[e,i,j]
-    # node-major u[a, i, e] (4,3,m), so that u[a] / u[b] per pair are contiguous (P,3,m) rows
+    fc = np.ascontiguousarray(np.moveaxis(FiT, (1, 2), (0, 1)))     # fc[i,j,e] = F⁻ᵀ[e,i,j] (no copy
+    # from ComponentMajor.kinematics; einsum is ~10x slower on a strided operand)
     if Gt is None:
         Gt = np.ascontiguousarray(G.transpose(2, 1, 0))             # Gt[j,a,e] = G[e,a,j]
-    u = np.stack([sum(fc[i, j][None, :] * Gt[j] for j in range(3)) for i in range(3)], axis=1)
+    # node-major u[a, i, e] = Σ_j F⁻ᵀ_ij G_aj (4,3,m): u[a] is a contiguous (3,m) row block
+    u = np.einsum("ije,jae->aie", fc, Gt)
     lv, cv = lam * volume, (lam * lnJ - mu) * volume
-    ua, ub = u[a], u[b]                                              # (P,3,m)
-    lua, cub = ua * lv, ub * cv
+    # the per-element factors applied to the 4 node vectors, not to the 10 pair copies
+    lu, cu, du = u * lv, u * cv, u * (lv - cv)
     # pair-major storage Hp[p, i, k, e] (C order), returned as the (3,3,m,P) view H: per pair
-    # λV u_a u_bᵀ − cV u_b u_aᵀ, written in place (no (3,3,m,P) temporaries)
+    # λV u_a u_bᵀ − cV u_b u_aᵀ, written in place (no (3,3,m,P) temporaries); for a = b this is
+    # (λ − c)V u_a u_aᵀ, one product
     Hp = np.empty((len(a), 3, 3, m))
+    H = Hp.transpose(1, 2, 3, 0)                                    # (3,3,m,P) view
     tmp = np.empty((3, 3, m))
-    for p in range(len(a)):
-        np.multiply(lua[p][:, None], ub[p][None, :], out=Hp[p])
-        np.multiply(cub[p][:, None], ua[p][None, :], out=tmp)
-        Hp[p] -= tmp
+    for p, (pa, pb) in enumerate(zip(a, b)):
+        if pa == pb:
+            np.multiply(du[pa, :, None], u[pa, None, :], out=Hp[p])
+        else:
+            np.multiply(lu[pa, :, None], u[pb, None, :], out=Hp[p])
+            np.multiply(cu[pb, :, None], u[pa, None, :], out=tmp)
+            Hp[p] -= tmp
     if GG is None:
         GG = (mu * volume)[:, None] * np.einsum("epj,epj->ep", G[:, a], G[:, b])
     GGt = GG.T
     for i in range(3):
         Hp[:, i, i] += GGt
-    H = Hp.transpose(1, 2, 3, 0)                                    # (3,3,m,P) view
     if project:
-        # − V Σ ν b bᵀ over the negative modes (ν < 0), as + Σ b' b'ᵀ with b' = √(−Vν) b
+        # − V Σ ν b bᵀ over the negative modes (ν < 0), as + Σ b' b'ᵀ with b' = √(−Vν) b, per pair
+        # in place like the products above
         Fs = np.where(ok[:, None, None], F, np.eye(3))  # J ≤ 0 is zeroed below anyway
-        nu, Q, rare = _negative_modes(Fs, lnJ, mu, lam)
-        wgt = np.sqrt(-volume[:, None] * nu)
-        for n in range(3):
-            qc = np.moveaxis(Q[:, n] * wgt[:, n, None, None], (1, 2), (0, 1))   # (3,3,m)
-            bm = np.stack([sum(qc[i, j][:, None] * Gc[j] for j in range(3)) for i in range(3)])
-            H += _outer_blocks(bm, bm, a, b)
+        nu, U, V, sgn, rare = _negative_modes(Fs, lnJ, mu, lam)
+        for bm in _pair_mode_vectors(U, V, sgn, Gt, np.sqrt(-volume[:, None] * nu)):
+            for p, (pa, pb) in enumerate(zip(a, b)):
+                np.multiply(bm[pa, :, None], bm[pb, None, :], out=tmp)
+                Hp[p] += tmp
         for e, nu_e, Q_e in rare:
             be = _mode_vectors(Q_e, G[e]) * np.sqrt(-volume[e] * nu_e)[:, None, None]
             H[:, :, e] += np.moveaxis(np.einsum("epi,epk->epik", be[:, a], be[:, b]), (2, 3), (0, 1))
