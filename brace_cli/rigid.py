@@ -12,6 +12,25 @@ from exp([θ]x) w = w + θ×w + ½ θ×(θ×w) + O(θ³).
 import numpy as np
 
 
+def cross(a, b, out=None):
+    """a × b over the last axis (3), the arithmetic of ``np.cross`` (bitwise the same values)
+    without its per-call overhead; into ``out`` (…,3) if given (may be a strided view)."""
+    if out is None:
+        out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    tmp = np.multiply(a2, b1, out=np.empty(out.shape[:-1]))
+    np.multiply(a1, b2, out=out[..., 0])
+    out[..., 0] -= tmp
+    np.multiply(a2, b0, out=out[..., 1])
+    np.multiply(a0, b2, out=tmp)
+    out[..., 1] -= tmp
+    np.multiply(a0, b1, out=out[..., 2])
+    np.multiply(a1, b0, out=tmp)
+    out[..., 2] -= tmp
+    return out
+
+
 def skew(v):
     """[v]x for (...,3) -> (...,3,3), so that skew(a) @ b = a × b."""
     v = np.asarray(v, dtype=float)

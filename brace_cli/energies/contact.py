@@ -45,6 +45,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..rigid import cross
+
 __all__ = [
     "rest_signed_distance",
     "surface_layer_tets",
@@ -225,7 +227,7 @@ def barycentric_gradients(X):
         ∇b_0 = -(∇b_1 + ∇b_2 + ∇b_3),   det = e_1 · (e_2 × e_3),  e_j = x_j - x_0.
     """
     e1, e2, e3 = X[:, 1] - X[:, 0], X[:, 2] - X[:, 0], X[:, 3] - X[:, 0]
-    c23, c31, c12 = np.cross(e2, e3), np.cross(e3, e1), np.cross(e1, e2)
+    c23, c31, c12 = cross(e2, e3), cross(e3, e1), cross(e1, e2)
     det = np.einsum("ij,ij->i", e1, c23)
     G = np.empty(X.shape)
     with np.errstate(divide="ignore", invalid="ignore"):

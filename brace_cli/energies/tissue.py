@@ -19,6 +19,8 @@ from __future__ import annotations
 import numpy as np
 from scipy import sparse
 
+from ..rigid import cross
+
 __all__ = [
     "MODEL",
     "lame_from_young",
@@ -69,25 +71,6 @@ def _edge_matrix(x, tets):
     return np.swapaxes(X[:, 1:, :] - X[:, :1, :], 1, 2)
 
 
-def _cross(a, b, out=None):
-    """a × b over the last axis (3), the arithmetic of ``np.cross`` (bitwise the same values)
-    without its per-call overhead; into ``out`` (…,3) if given (may be a strided view)."""
-    if out is None:
-        out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    tmp = np.multiply(a2, b1, out=np.empty(out.shape[:-1]))
-    np.multiply(a1, b2, out=out[..., 0])
-    out[..., 0] -= tmp
-    np.multiply(a2, b0, out=out[..., 1])
-    np.multiply(a0, b2, out=tmp)
-    out[..., 1] -= tmp
-    np.multiply(a0, b1, out=out[..., 2])
-    np.multiply(a1, b0, out=tmp)
-    out[..., 2] -= tmp
-    return out
-
-
 def _cross0(a, b, out):
     """a × b over the first axis (3, …) into ``out`` (3, …): component-major vectors."""
     np.multiply(a[1], b[2], out=out[0])
@@ -101,7 +84,7 @@ def _cross0(a, b, out):
 
 def _det3(A):
     """det of (..., 3, 3) by the triple product of the rows, a₀·(a₁×a₂)."""
-    return np.einsum("...i,...i->...", A[..., 0, :], _cross(A[..., 1, :], A[..., 2, :]))
+    return np.einsum("...i,...i->...", A[..., 0, :], cross(A[..., 1, :], A[..., 2, :]))
 
 
 def tet_reference(nodes, tets):
@@ -162,9 +145,9 @@ def _safe_kinematics(F, J):
     ok = J > 0
     Js = np.where(ok, J, 1.0)
     cof = np.empty(F.shape)
-    _cross(F[..., 1, :], F[..., 2, :], out=cof[..., 0, :])
-    _cross(F[..., 2, :], F[..., 0, :], out=cof[..., 1, :])
-    _cross(F[..., 0, :], F[..., 1, :], out=cof[..., 2, :])
+    cross(F[..., 1, :], F[..., 2, :], out=cof[..., 0, :])
+    cross(F[..., 2, :], F[..., 0, :], out=cof[..., 1, :])
+    cross(F[..., 0, :], F[..., 1, :], out=cof[..., 2, :])
     cof /= Js[..., None, None]
     return ok, np.log(Js), cof
 
