@@ -83,6 +83,9 @@ class Factorizer:
         self.valid = False  # holds a numeric factor
 
     def factor(self, A):
+        """Factorise A: a sparse matrix, or a `system.SymmetricCSC` (CHOLMOD reads the lower
+        triangle only)."""
+        A = getattr(A, "lower", A)
         if self.symbolic is None:
             # nested dissection (METIS) fills less than the default AMD on these 3D meshes:
             # ~10 % fewer entries in L and a quarter less factorisation time at 10k tets

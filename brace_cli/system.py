@@ -12,15 +12,24 @@ assembled in two steps (Assembler):
 1. the 3×3 blocks of every element Hessian are summed per *quantity pair* (qa, qb) (a fixed
    list, found when the system is built), so a block shared by many elements is mapped once;
 2. each quantity pair is mapped to its DoF block with the Jacobians, which are never formed
-   as matrices: a free node has J = I, a bone-carried vector/point J = [δ I, −[w]×]
-   (δ = 1 for points, 0 for directions), so J_aᵀ B J_b = [[δaδb B, −δa B S_b], [δb S_a B,
-   −S_a B S_b]] with S = [w]×. Pairs that involve a brace point (3×7 Jacobian) are gathered
-   into the brace's dense rows: 7×3 blocks J_bᵀ H_bn per other quantity n, then mapped.
+   per pair: a free node has J = I, a bone-carried vector/point J = [δ I, −[w]×] (δ = 1 for
+   points, 0 for directions; one (3,6) matrix per bone quantity and frame), so the pair block
+   is B, J_aᵀ B, B J_b or J_aᵀ B J_b (batched products). Pairs that involve a brace point
+   (3×7 Jacobian) are gathered into the brace's dense rows: 7×3 blocks J_bᵀ H_bn per other
+   quantity n, then mapped.
 
-All entries are scattered into one CSC matrix whose sparsity pattern is fixed when the system
-is built (so CHOLMOD's symbolic analysis is done once): the target positions of every block
-are precomputed, and one `np.bincount` per Hessian sums them. The solver knows nothing of
-anatomy.
+Only the lower triangle (rows ≥ cols) is assembled: CHOLMOD reads nothing else. A block
+above the diagonal goes to its mirror position transposed (by the scatter targets, no
+copies); a block inside one bone's diagonal 6×6 block from two different quantities counts
+as M + Mᵀ (its diagonal twice); the upper halves of symmetric diagonal blocks are dropped.
+The result is a `SymmetricCSC` (`.lower` for CHOLMOD, `@` for products).
+
+All entries are scattered into the lower CSC pattern, fixed when the system is built (so
+CHOLMOD's symbolic analysis is done once; the full symmetric pattern is built first and
+its lower half taken): the target positions of every block are precomputed. A free-free
+pair is exactly one 3×3 DoF block, so the element blocks of free-free pairs are summed
+straight into their CSC positions by the same `np.bincount` that sums the bone pairs' data;
+one more `np.bincount` adds the bone and brace blocks. The solver knows nothing of anatomy.
 """
 from dataclasses import dataclass, field
 
@@ -100,13 +109,17 @@ class Frame:
     Y: np.ndarray
     w: np.ndarray
     brace: object = None
-    _skew: np.ndarray = None
+    _jac: np.ndarray = None
 
-    def skew(self):
-        """[w]× of the bone-carried quantities (cached: needed by every bone block)."""
-        if self._skew is None:
-            self._skew = skew(self.w)
-        return self._skew
+    def bone_jacobian(self, delta):
+        """(J, Jᵀ), J = [δ I, −[w]×] (nb,3,6), of the bone-carried quantities, δ their
+        `bone_delta` (cached; both contiguous, for the batched products of every bone block)."""
+        if self._jac is None:
+            J = np.zeros((len(self.w), 3, 6))
+            J[:, [0, 1, 2], [0, 1, 2]] = np.asarray(delta, float)[:, None]
+            J[:, :, 3:] = -skew(self.w)
+            self._jac = J, np.ascontiguousarray(np.swapaxes(J, 1, 2))
+        return self._jac
 
 
 class Quantities:
@@ -340,6 +353,22 @@ class Pattern:
             raise RuntimeError("entry outside the fixed sparsity pattern (assembly bug)")
         return np.where(bad, self.trash, pos)
 
+    def lower(self):
+        """(the pattern of the entries on and below the diagonal, the index in it of every entry
+        of this one and of the trash: -1 above the diagonal)."""
+        n = self.n
+        cols = np.repeat(np.arange(n), np.diff(self.indptr))
+        keep = self.indices >= cols
+        P = Pattern.__new__(Pattern)
+        P.n, P._keys = n, None
+        P.indptr = np.concatenate([[0], np.cumsum(np.bincount(cols[keep], minlength=n))]).astype(np.int64)
+        P.indices = self.indices[keep]
+        P.nnz = P.trash = len(P.indices)
+        where = np.full(self.nnz + 1, -1, np.int64)
+        where[np.flatnonzero(keep)] = np.arange(P.nnz)
+        where[self.trash] = P.trash
+        return P, where
+
     def matrix(self, data):
         return sp.csc_matrix((data[:self.nnz], self.indices, self.indptr), shape=(self.n, self.n))
 
@@ -377,9 +406,33 @@ def _sum_rows(index, values, n):
     return np.bincount(keys, flat.ravel(), minlength=n * d).reshape((n,) + values.shape[1:])
 
 
-def _bone_left(B, S, d):
-    """J_aᵀ B (m,6,c) for bone quantities a (J = [δ I, −S]) and blocks B (m,3,c)."""
-    return np.concatenate([d[:, None, None] * B, S @ B], axis=1)
+class SymmetricCSC:
+    """A symmetric sparse matrix stored as its lower triangle `lower` (CSC, rows ≥ cols): what
+    CHOLMOD reads. `H @ v` = L v + Lᵀ v − diag(L) v."""
+
+    def __init__(self, lower):
+        self.lower = lower
+        self.shape = lower.shape
+        self._upper = self._diag = None
+
+    def diagonal(self):
+        if self._diag is None:
+            self._diag = self.lower.diagonal()
+        return self._diag
+
+    def __matmul__(self, v):
+        if self._upper is None:
+            self._upper = self.lower.T
+        d = self.diagonal()
+        return self.lower @ v + self._upper @ v - (d * v if np.ndim(v) == 1 else d[:, None] * v)
+
+    def full(self):
+        """Both triangles (scipy CSC)."""
+        L = self.lower
+        return (L + L.T - sp.diags(self.diagonal())).tocsc()
+
+    def toarray(self):
+        return self.full().toarray()
 
 
 @dataclass
@@ -397,9 +450,10 @@ class _Plan:
     """How one set of elements Q (ne,k) is accumulated.
 
     slots: the non-brace slots; pa, pb: the slot pairs (a ≤ b, indices into slots) whose blocks
-    are summed; flat (ne,P,3,3) int64: index into the pair data (pair * 9 + 3i + k, or 3k + i
-    when the element's quantity order is the reverse of the pair's; the trash block (9 npairs
-    + 3i + k or 3k + i) for pairs with a constant quantity); bslots: brace slots.
+    are summed; flat (ne,P,3,3) int64: where each entry is summed (`Assembler._pmap` of its
+    pair-data index pair * 9 + 3i + k, or 3k + i when the element's quantity order is the
+    reverse of the pair's; of the trash block for pairs with a constant quantity): the lower
+    CSC data for free-free pairs, the bone pairs' data otherwise); bslots: brace slots.
     """
 
     def __init__(self, slots, bslots, pa, pb, flat):
@@ -423,7 +477,8 @@ class _Plan:
 
 
 class Assembler:
-    """Static structure of the Hessian: quantity pairs, their DoF blocks, CSC target positions.
+    """Static structure of the Hessian: quantity pairs, their DoF blocks, the target positions
+    in the lower triangle's CSC data.
 
     Pairs are unordered (qa ≤ qb): the pair data holds the (qa, qb) block B, and (qb, qa) is Bᵀ,
     so every symmetric element contributes only its upper blocks.
@@ -503,14 +558,74 @@ class Assembler:
             col = np.broadcast_to(np.arange(n)[:, None], (n, nb))
             extra += [(bd, col), (col, bd)]
         self.pattern, pos = Pattern.from_blocks(n, L.groups(), entries + extra)
-        self.targets = np.concatenate([p.ravel() for p in pos[:len(entries)]])
+        self.lower, low = self.pattern.lower()
+        self._lower_targets(entries, pos, low)
         self.plans = {}
+
+    def _lower_targets(self, entries, pos, low):
+        """Where the values go in the lower triangle (its CSC data index; `lower.trash` for those
+        above the diagonal of a block without a mirror: a diagonal pair's, the θθ and brace
+        blocks, all symmetric). A value M_ik at (r, c) of a block with a mirror (Mᵀ at (c, r)) goes
+        to (r, c) if r ≥ c, else to (c, r); on the diagonal (r = c: two quantities on the same
+        bone) it counts twice, as in M + Mᵀ (those values are appended again: `_double`).
+
+        Sets `_pmap` (pair-data index -> index into `finish`'s first accumulation: the lower data
+        for free-free pairs, whose blocks go straight to their CSC positions, then the compact
+        pair data of the other groups), `_bone_plan` (per bone group: bone slots, offsets) and
+        `targets` (every other value, in `finish`'s order). `entries`, `pos`: the segments of the
+        full pattern (each block followed by its mirror, if any) and their full positions."""
+        Q = self.S.Q
+        segs = iter(zip(entries, pos))
+        full_trash = self.pattern.trash
+
+        def segment(mirror_rows=None):
+            """Lower targets (m, r c) of the next block segment, whose mirror (the segment after
+            it) covers its rows `mirror_rows`, and the values on the diagonal with a mirror."""
+            (R, C), at = next(segs)
+            mirror = np.full(at.shape, full_trash)
+            if mirror_rows is not None:
+                mirror[mirror_rows] = next(segs)[1]
+            t = np.where(R >= C, low[at], low[mirror])
+            if np.any(t < 0):
+                raise RuntimeError("value above the diagonal (assembly bug)")
+            return t, (R == C) & (mirror != full_trash)
+
+        base = self.lower.nnz + 1  # the lower data and its trash, then the bone groups' pair data
+        pmap = np.full(9 * self.npairs + 9, self.lower.trash)
+        targets, double, plan, off, poff = [], [], [], 0, 0
+        width = {"f": 3, "b": 6}
+        for g, i in self.groups.items():
+            t, dbl = segment(self.offdiag[g])
+            at = (9 * i[:, None] + np.arange(9)).ravel()
+            if g == "ff":
+                pmap[at] = t.ravel()
+                continue
+            m = len(i)
+            pmap[at] = base + poff + np.arange(9 * m)
+            sa = Q.slot[self.qa[i]] if g[0] == "b" else None
+            sb = Q.slot[self.qb[i]] if g[1] == "b" else None
+            r, c = width[g[0]], width[g[1]]
+            plan.append((sa, sb, r, c, m, poff, off))
+            targets.append(t.ravel())
+            double.append(off + np.flatnonzero(dbl))
+            poff += 9 * m
+            off += m * r * c
+        self._pmap, self._pair_size, self._bone_plan = pmap, base + poff, plan
+        self._double = np.concatenate(double)
+        targets.append(np.concatenate(targets)[self._double])
+        self._rows_offset = off + len(self._double)
+        if self.nb:  # brace rows: their mirrors, the brace columns
+            targets += [segment(slice(None))[0].ravel(), segment(slice(None))[0].ravel()]
+        targets.append(segment()[0].ravel())        # θθ
+        if self.nb:
+            targets.append(segment()[0].ravel())    # brace 7 x 7
+        self.targets = np.concatenate(targets)
 
     # -- plans: element slots -> pair data ----------------------------------------------------
     def _flat(self, qa, qb, component_major=False, pos=None):
-        """Pair-data indices (…,3,3) of the blocks (qa, qb) (any shape), or (3,3,…) if
-        `component_major`; the trash block for pairs with a constant quantity. `pos`: the pair
-        indices, if known (-1 for the constant ones)."""
+        """Accumulation indices (…,3,3) (`_pmap` of the pair-data indices) of the blocks
+        (qa, qb) (any shape), or (3,3,…) if `component_major`; the trash block for pairs with a
+        constant quantity. `pos`: the pair indices, if known (-1 for the constant ones)."""
         Q = self.S.Q
         if pos is not None:
             const = pos < 0
@@ -533,6 +648,7 @@ class Assembler:
                 np.add(pos, 3 * i + k, out=out[i, k])
                 if k != i:
                     out[i, k] += rev2 * (k - i)
+        out = self._pmap[out]  # free-free blocks straight to the lower triangle
         return out if component_major else np.ascontiguousarray(np.moveaxis(out, (0, 1), (-2, -1)))
 
     def plan(self, Q, key, pairs=None, component_major=False):
@@ -628,63 +744,35 @@ class Assembler:
             raise RuntimeError("DoF-space Hessian terms are supported on the brace DoFs only")
         acc["brace"][np.ix_(idx, idx)] += H
 
-    def _finish_plan(self):
-        """Static part of `finish`: per group the bone slots (and δ) of its pairs, and the
-        segment offsets into the values array."""
-        Q = self.S.Q
-        groups, off = [], 0
-        width = {"f": 3, "b": 6}
-        for g, i in self.groups.items():
-            sa = Q.slot[self.qa[i]] if g[0] == "b" else None
-            sb = Q.slot[self.qb[i]] if g[1] == "b" else None
-            da = Q.bone_delta[sa][:, None, None] if sa is not None else None
-            db = Q.bone_delta[sb][:, None, None] if sb is not None else None
-            r, c = width[g[0]], width[g[1]]
-            n1, n2 = len(i) * r * c, len(self.offdiag[g]) * r * c
-            groups.append((i, sa, sb, da, db, r, c, self.offdiag[g], off, off + n1))
-            off += n1 + n2
-        self._groups_plan = groups
-        self._rows_offset = off
-
     def finish(self, acc, frame, bone_geo, brace_geo):
-        """CSC Hessian from the accumulated pair data, brace rows and geometric blocks."""
+        """The lower triangle of the Hessian (SymmetricCSC) from the accumulated pair data, brace
+        rows and geometric blocks."""
         Q = self.S.Q
-        if getattr(self, "_groups_plan", None) is None:
-            self._finish_plan()
-        size = 9 * self.npairs + 9  # and the trash block
-        pdata = None
+        nl = self.lower.nnz + 1                 # the lower data and its trash
+        acc0 = None                             # lower data of the free-free pairs, bone pair data
         for flat, vals in acc["pairs"]:
-            c = np.bincount(flat, vals, minlength=size)
-            if pdata is None:
-                pdata = c
+            c = np.bincount(flat, vals, minlength=self._pair_size)
+            if acc0 is None:
+                acc0 = c
             else:
-                pdata += c
-        if pdata is None:
-            pdata = np.zeros(size)
-        Pq = pdata[:-9].reshape(self.npairs, 3, 3)
-        S, delta = frame.skew(), Q.bone_delta
-        nS = -S  # B (−S) = −(B S) exactly
+                acc0 += c
+        if acc0 is None:
+            acc0 = np.zeros(self._pair_size)
+        Pq = acc0[nl:]
+        J, JT = frame.bone_jacobian(Q.bone_delta)
         buf = np.empty(len(self.targets))
         # every segment is written in place into the values array, in `targets` order
-        for i, sa, sb, da, db, r, c, o, off, off2 in self._groups_plan:
-            m = len(i)
+        for sa, sb, r, c, m, poff, off in self._bone_plan:
             out = buf[off:off + m * r * c].reshape(m, r, c)
-            if sa is None and sb is None:
-                np.take(Pq, i, axis=0, out=out)
-            elif sb is None:                    # J_aᵀ B = [δ_a B; S_a B]
-                M = Pq[i]
-                np.multiply(da, M, out=out[:, :3])
-                np.matmul(S[sa], M, out=out[:, 3:])
-            elif sa is None:                    # B J_b = [δ_b B, −B S_b]
-                M = Pq[i]
-                np.multiply(db, M, out=out[:, :, :3])
-                np.matmul(M, nS[sb], out=out[:, :, 3:])
-            else:
-                M = _bone_left(Pq[i], S[sa], delta[sa])
-                np.multiply(db, M, out=out[:, :, :3])
-                np.matmul(M, nS[sb], out=out[:, :, 3:])
-            np.take(out, o, axis=0, out=buf[off2:off2 + len(o) * r * c].reshape(len(o), r, c))
+            M = Pq[poff:poff + 9 * m].reshape(m, 3, 3)
+            if sb is None:                      # J_aᵀ B
+                np.matmul(JT[sa], M, out=out)
+            elif sa is None:                    # B J_b
+                np.matmul(M, J[sb], out=out)
+            else:                               # J_aᵀ B J_b
+                np.matmul(np.matmul(JT[sa], M), J[sb], out=out)
         off = self._rows_offset
+        np.take(buf, self._double, out=buf[off - len(self._double):off])
         if self.nb:
             Rq = None
             for idx, R in acc["rq"]:
@@ -698,15 +786,10 @@ class Assembler:
             nf, nbq = len(Q.idx_free), len(Q.idx_bone)
             k = nf * self.nb * 3
             np.take(Rq, Q.idx_free, axis=0, out=buf[off:off + k].reshape(nf, self.nb, 3))    # (nf,7,3)
-            buf[off + k:off + 2 * k] = buf[off:off + k]   # rows, and the mirrored columns
-            off += 2 * k
+            off += k
             k = nbq * self.nb * 6
-            Rb = buf[off:off + k].reshape(nbq, self.nb, 6)                                   # (nb,7,6)
-            Rqb = Rq[Q.idx_bone]
-            np.multiply(delta[:, None, None], Rqb, out=Rb[:, :, :3])
-            np.matmul(Rqb, nS, out=Rb[:, :, 3:])
-            buf[off + k:off + 2 * k] = buf[off:off + k]
-            off += 2 * k
+            np.matmul(Rq[Q.idx_bone], J, out=buf[off:off + k].reshape(nbq, self.nb, 6))      # (nb,7,6)
+            off += k
         k = bone_geo.size
         buf[off:off + k] = bone_geo.ravel()
         off += k
@@ -715,8 +798,9 @@ class Assembler:
             off += self.nb * self.nb
         if off != len(buf):
             raise RuntimeError("Hessian values do not match the assembly targets (assembly bug)")
-        data = np.bincount(self.targets, buf, minlength=self.pattern.nnz + 1)
-        return self.pattern.matrix(data)
+        data = np.bincount(self.targets, buf, minlength=nl)
+        data += acc0[:nl]
+        return SymmetricCSC(self.lower.matrix(data))
 
 
 class System:
@@ -737,7 +821,7 @@ class System:
 
     # -- evaluation ------------------------------------------------------------------------
     def evaluate(self, state, gradient=True, hessian=False, project=True, prev=None):
-        """Energy (inf if a term is undefined), gradient g_x, Hessian (CSC) when asked.
+        """Energy (inf if a term is undefined), gradient g_x, Hessian (SymmetricCSC) when asked.
 
         The returned dict keeps what `hessian(ev, project)` needs to build the Hessian later
         from this evaluation without recomputing it (the Newton solver decides projected or
@@ -778,7 +862,7 @@ class System:
         return out
 
     def hessian(self, ev, project=True):
-        """Hessian (CSC) at the state of evaluation `ev` (from `evaluate(..., gradient=True)`).
+        """Hessian (SymmetricCSC: its lower triangle) at the state of evaluation `ev` (from `evaluate(..., gradient=True)`).
 
         Σ J_eᵀ H_e J_e + geometric terms. With `project`, every block (element Hessians not
         already projected by their term, and the geometric blocks) is made PSD, so the Newton

@@ -163,3 +163,36 @@ def test_static_plan_without_search_equals_searched(coarse_s1):
     searched = A.plan(tissue.Qe, "tissue_searched", (plan.pa, plan.pb), component_major=True)
     order = (3, 0, 1, 2)  # the scatter order of the tissue blocks
     assert np.array_equal(plan.flat_order(order), searched.flat_order(order)) and np.array_equal(plan.flat, searched.flat)
+
+
+def test_braced_hessian_lower_triangle(coarse_s1):
+    """The braced Hessian at the stored equilibrium (brace rows, bones, contact): only its lower
+    triangle is stored, `@` is the symmetric product, and E(x ⊕ h d) − E − h gᵀd − ½h² dᵀHd =
+    O(h³) (a missing mirror block or same-bone diagonal would leave O(h²))."""
+    import h5py
+    import scipy.sparse as sp
+    from brace_cli.commands.common import resolve_config
+    from brace_cli.simulation import model_from_file
+    from brace_cli.system import State
+    with h5py.File(coarse_s1 / "sim.h5") as f:
+        model = model_from_file(f, resolve_config(None, (), f.attrs["config_yaml"]))
+        st = State(f["state/brace/dofs"][()], f["state/bones/translation"][()],
+                   f["state/bones/rotation"][()], f["state/tissue/nodes"][()])
+        model.contact.assign[:] = f["state/brace/contact_tet"][()]
+    sysm = model.system
+    ev = sysm.evaluate(st, gradient=True, hessian=True, project=False)
+    H = ev["hessian"]
+    assert sp.triu(H.lower, 1).nnz == 0 and H.lower.nnz == sysm.assembler.lower.nnz
+    D = H.toarray()
+    assert np.array_equal(D, D.T)
+    rng = np.random.default_rng(0)
+    hs = 2e-4 * 0.5 ** np.arange(6)
+    for _ in range(3):
+        d = rng.normal(size=model.layout.n)
+        d /= np.abs(d).max()
+        Hd = H @ d
+        np.testing.assert_allclose(Hd, D @ d, rtol=0, atol=1e-13 * np.abs(Hd).max())
+        rem = np.array([abs(sysm.evaluate(sysm.apply(st, h * d), gradient=False)["energy"] - ev["energy"]
+                            - h * ev["grad"] @ d - 0.5 * h * h * d @ Hd) for h in hs])
+        rates = np.log2(rem[:-1] / rem[1:])
+        assert np.median(rates[1:]) > 2.7, (rem, rates)

@@ -65,8 +65,8 @@ def whatif_newton(mesh, cg_max, tol=P.TOLERANCE_N):
             cg_its.append(k)
         if dx is None:
             if symbolic is None:
-                symbolic = analyze(H, mode="supernodal")
-            symbolic.cholesky_inplace(H)
+                symbolic = analyze(H.lower, mode="supernodal")
+            symbolic.cholesky_inplace(H.lower)
             factors += 1
             dx = symbolic(-g)
         alpha, E0, slope = 1.0, ev["energy"], float(g @ dx)
