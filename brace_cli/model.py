@@ -184,8 +184,8 @@ class BraceFrame:
         J = np.zeros((len(i), 3, 7))
         J[:, [0, 1, 2], [0, 1, 2]] = 1.0
         r = self.map.r[i]
-        for m, G0, G1, G2 in self._per_half(i):
-            J[m, :, 3:] = np.einsum("kij,nj->nik", G1, r[m])
+        for m, G0, G1, G2 in self._per_half(i):  # J[n, :, 3 + k] = (∂_k G) r_n: one product
+            J[m, :, 3:] = (r[m] @ G1.transpose(2, 1, 0).reshape(3, 12)).reshape(-1, 3, 4)
         return J
 
     def _moments(self, g):

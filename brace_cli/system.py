@@ -397,6 +397,16 @@ def project_psd(H):
     return (V * np.maximum(w, 0.0)[..., None, :]) @ np.swapaxes(V, -1, -2)
 
 
+_TRIU = {}
+
+
+def _triu(k):
+    """np.triu_indices(k), memoised (a plan per call for the contact elements)."""
+    if k not in _TRIU:
+        _TRIU[k] = np.triu_indices(k)
+    return _TRIU[k]
+
+
 def _sum_rows(index, values, n):
     """out[i] = Σ_{index[r] == i} values[r] for values (m, ...) -> (n, ...), via bincount."""
     m = len(index)
@@ -561,6 +571,7 @@ class Assembler:
         self.lower, low = self.pattern.lower()
         self._lower_targets(entries, pos, low)
         self.plans = {}
+        self._slot_memo = {}
 
     def _lower_targets(self, entries, pos, low):
         """Where the values go in the lower triangle (its CSC data index; `lower.trash` for those
@@ -661,7 +672,7 @@ class Assembler:
         bslots, slots = np.flatnonzero(allb), np.flatnonzero(~allb)
         if np.any(isb[:, slots]):
             raise RuntimeError("a brace quantity shares an element slot with other quantities")
-        pa, pb = pairs if pairs is not None else np.triu_indices(len(slots))
+        pa, pb = pairs if pairs is not None else _triu(len(slots))
         tissue, cm = self.plans.get("tissue"), None
         if isinstance(key, tuple) and key[0] == "tets" and tissue is not None \
                 and np.array_equal(pa, tissue.pa) and np.array_equal(pb, tissue.pb):
@@ -689,7 +700,9 @@ class Assembler:
 
     # -- assembly ---------------------------------------------------------------------------
     def start(self):
-        return {"pairs": [], "rq": [], "brace": np.zeros((self.nb, self.nb))}
+        """Accumulators: pair-data segments, brace rows (quantity, brace DoF, 3), the 7 x 7 block."""
+        return {"pairs": [], "rows": np.zeros(self.nq * self.nb * 3) if self.nb else None,
+                "brace": np.zeros((self.nb, self.nb))}
 
     def add(self, acc, Q, H, key, frame):
         """Accumulate element Hessians of elements Q (ne,k): H (ne,3k,3k) or Blocks."""
@@ -706,7 +719,7 @@ class Assembler:
         plan = self.plan(Q, key)
         H5 = H.reshape(ne, k, 3, k, 3)
         s = plan.slots
-        upper, cols = self._slot_indices(k, s, plan.pa, plan.pb)
+        upper, cols, offsets = self._slot_layout(k, s, plan.pa, plan.pb)
         if len(s):  # upper blocks between the non-brace slots, (ne,P,3,3) in one gather
             Hs = np.take(H.reshape(ne, -1), upper, axis=1)
             acc["pairs"].append((plan.flat.ravel(), Hs.ravel()))
@@ -715,27 +728,30 @@ class Assembler:
         Qb = self.S.Q.slot[Q[:, plan.bslots]]                       # brace point indices
         Jb = frame.brace.jacobian(Qb.ravel()).reshape(ne, len(plan.bslots), 3, -1)   # (ne,nbs,3,7)
         H3 = H.reshape(ne, 3 * k, 3 * k)
+        if len(s):  # where J_aᵀ H_an (ne,7,3 ns) is summed in the brace rows of the quantities n
+            rows = (np.repeat(3 * self.nb * Q[:, s], 3, axis=1)[:, None, :] + offsets).ravel()
         for ia, a in enumerate(plan.bslots):
             JaT = np.swapaxes(Jb[:, ia], 1, 2)                      # (ne,7,3)
             for ib, b in enumerate(plan.bslots):   # brace-brace: Σ J_aᵀ H_ab J_b
-                acc["brace"] += (JaT @ (H5[:, a, :, b, :] @ Jb[:, ib])).sum(axis=0)
+                acc["brace"] += np.tensordot(JaT @ H5[:, a, :, b, :], Jb[:, ib], axes=([0, 2], [0, 1]))
             if len(s):                             # brace-other: J_aᵀ H_an per quantity n (7x3)
-                R = JaT @ np.take(H3[:, 3 * a:3 * a + 3], cols, axis=2)          # (ne,7,3ns)
-                R = R.reshape(ne, self.nb, len(s), 3).transpose(0, 2, 1, 3)     # (ne,ns,7,3)
-                acc["rq"].append((Q[:, s].ravel(), R.reshape(-1, self.nb, 3)))
+                np.add.at(acc["rows"], rows, (JaT @ H3[:, 3 * a:3 * a + 3, cols]).ravel())
 
-    def _slot_indices(self, k, s, pa, pb):
+    def _slot_layout(self, k, s, pa, pb):
         """For elements of k slots with non-brace slots s and their pairs (pa, pb): the flat
-        positions in a (3k,3k) element matrix of the upper blocks (P,3,3), and the columns
-        (3 len(s),) of the slots s (memoised: a few element layouts only)."""
-        memo = self.__dict__.setdefault("_slot_memo", {})
+        positions in a (3k,3k) element matrix of the upper blocks (P,3,3), the columns of the
+        slots s (a slice if contiguous) and the offsets (7, 3 len(s)) of (brace DoF, component)
+        in a quantity's brace rows (memoised: a few element layouts only)."""
         key = (k, s.tobytes(), np.asarray(pa).tobytes(), np.asarray(pb).tobytes())
-        if key not in memo:
+        if key not in self._slot_memo:
             i3 = np.arange(3)
             rows = 3 * s[pa][:, None, None] + i3[None, :, None]         # (P,3,1)
             cols = 3 * s[pb][:, None, None] + i3[None, None, :]         # (P,1,3)
-            memo[key] = ((rows * 3 * k + cols).ravel(), (3 * s[:, None] + i3).ravel())
-        return memo[key]
+            contiguous = len(s) and np.array_equal(s, np.arange(s[0], s[0] + len(s)))
+            cs = slice(3 * s[0], 3 * s[-1] + 3) if contiguous else (3 * s[:, None] + i3).ravel()
+            offsets = (3 * np.arange(self.nb))[:, None] + np.tile(i3, len(s))
+            self._slot_memo[key] = (rows * 3 * k + cols).ravel(), cs, offsets
+        return self._slot_memo[key]
 
     def add_dof(self, acc, idx, H):
         """A Hessian written directly on brace DoFs (W_reg)."""
@@ -749,15 +765,9 @@ class Assembler:
         rows and geometric blocks."""
         Q = self.S.Q
         nl = self.lower.nnz + 1                 # the lower data and its trash
-        acc0 = None                             # lower data of the free-free pairs, bone pair data
+        acc0 = np.zeros(self._pair_size)       # lower data of the free-free pairs, bone pair data
         for flat, vals in acc["pairs"]:
-            c = np.bincount(flat, vals, minlength=self._pair_size)
-            if acc0 is None:
-                acc0 = c
-            else:
-                acc0 += c
-        if acc0 is None:
-            acc0 = np.zeros(self._pair_size)
+            np.add.at(acc0, flat, vals)
         Pq = acc0[nl:]
         J, JT = frame.bone_jacobian(Q.bone_delta)
         buf = np.empty(len(self.targets))
@@ -774,15 +784,7 @@ class Assembler:
         off = self._rows_offset
         np.take(buf, self._double, out=buf[off - len(self._double):off])
         if self.nb:
-            Rq = None
-            for idx, R in acc["rq"]:
-                t = _sum_rows(idx, R, Q.n)
-                if Rq is None:
-                    Rq = t
-                else:
-                    Rq += t
-            if Rq is None:
-                Rq = np.zeros((Q.n, self.nb, 3))
+            Rq = acc["rows"].reshape(Q.n, self.nb, 3)
             nf, nbq = len(Q.idx_free), len(Q.idx_bone)
             k = nf * self.nb * 3
             np.take(Rq, Q.idx_free, axis=0, out=buf[off:off + k].reshape(nf, self.nb, 3))    # (nf,7,3)
@@ -798,8 +800,8 @@ class Assembler:
             off += self.nb * self.nb
         if off != len(buf):
             raise RuntimeError("Hessian values do not match the assembly targets (assembly bug)")
-        data = np.bincount(self.targets, buf, minlength=nl)
-        data += acc0[:nl]
+        data = acc0[:nl]
+        np.add.at(data, self.targets, buf)
         return SymmetricCSC(self.lower.matrix(data))
 
 
