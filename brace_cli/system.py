@@ -911,9 +911,8 @@ class System:
         if len(i):
             g = gy[i]
             ft = np.concatenate([Q.bone_delta[:, None] * g, np.cross(fr.w, g)], axis=1)   # (nb,6)
-            nfb = int(self.layout.bone_free.sum())
-            b = self.layout.bone_dof[self.layout.bone_free]
-            gx[(b[:, None] + np.arange(6)).ravel()] += _sum_rows(Q.bone_slot, ft, nfb).ravel()
+            nfb, nb = int(self.layout.bone_free.sum()), self.layout.n_brace
+            gx[nb:nb + 6 * nfb] += _sum_rows(Q.bone_slot, ft, nfb).ravel()   # the bones' DoFs, in order
         if fr.brace is not None:
             gx[:self.layout.n_brace] += fr.brace.grad(gy[Q.idx_brace])
         return gx
