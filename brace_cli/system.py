@@ -28,8 +28,8 @@ All entries are scattered into the lower CSC pattern, fixed when the system is b
 CHOLMOD's symbolic analysis is done once; the full symmetric pattern is built first and
 its lower half taken): the target positions of every block are precomputed. A free-free
 pair is exactly one 3×3 DoF block, so the element blocks of free-free pairs are summed
-straight into their CSC positions by the same `np.bincount` that sums the bone pairs' data;
-one more `np.bincount` adds the bone and brace blocks. The solver knows nothing of anatomy.
+straight into their CSC positions in the same accumulation (`np.add.at`) that sums the bone
+pairs' data; one more adds the bone and brace blocks. The solver knows nothing of anatomy.
 """
 from dataclasses import dataclass, field
 
@@ -535,9 +535,10 @@ class Assembler:
         self.groups = {g: np.flatnonzero(m) for g, m in groups.items()}
         self.offdiag = {g: np.flatnonzero(qa[i] != qb[i]) for g, i in self.groups.items()}
         self.qa, self.qb = qa, qb
-        # -- DoF blocks, in the order `finish` produces the values ----------------------------
-        # (rows (m,r), cols (m,c), mirrored) per segment: values M (m,r,c) in row-major order go
-        # to (rows, cols), or to (cols, rows) — i.e. Mᵀ — if mirrored (no transposed copies)
+        # -- DoF blocks of the full symmetric pattern (`_lower_targets` maps them to the lower
+        # triangle, in the order `finish` produces the values): (rows (m,r), cols (m,c), mirrored)
+        # per segment: values M (m,r,c) in row-major order at (rows, cols), or at (cols, rows) —
+        # i.e. Mᵀ — if mirrored
         blocks = []
         dof = {"f": lambda q: Q.dofs[q, :3], "b": lambda q: Q.dofs[q, :6]}
         for g, i in self.groups.items():
