@@ -14,7 +14,7 @@ from .energies.loads import applied_force_terms, applied_moment_terms
 from .energies.regularization import regularization_terms
 from .energies.strap import strap_terms
 from .energies.tissue import UPPER, ComponentMajor, element_hessian_blocks, shape_gradients, tet_reference
-from .system import Blocks, Layout, Quantities, State, System, TermEval
+from .system import Blocks, BraceRows, Layout, Quantities, State, System, TermEval
 
 
 class TissueTerm:
@@ -314,8 +314,7 @@ class ContactTerm:
         since `reassign` may run between the two evaluations)."""
         if prev is not None and prev.info.get("Y") is Y and np.array_equal(prev.info["assign"], self.assign):
             if hessian:
-                prev.info["H_e"] = contact_energy.contact_hessian(prev.info["result"])
-                prev.hess = self._hess(prev)
+                prev.hess = self.hessian(prev, Y, state, project)
             return prev
         xn, X = Y[self.node_q], Y[self.bq]
         assign = self.assign.copy()
@@ -324,23 +323,34 @@ class ContactTerm:
         act = r["active"]
         Qe = np.concatenate([self.bq[act][:, None], self.node_q[r["tets"]]], axis=1)
         ev = TermEval(float(r["energy"]), Qe.ravel(), r["grad"].reshape(-1, 3),
-                      info={"Qe": Qe, "grad_e": r["grad"], "H_e": r.get("H"), "result": r,
+                      info={"Qe": Qe, "grad_e": r["grad"], "result": r,
                             "tet": assign[act], "Y": Y, "assign": assign})
         if hessian:
-            ev.hess = self._hess(ev)
+            ev.hess = self.hessian(ev, Y, state, project)
         return ev
 
-    def _hess(self, ev):
-        # slots 1..4 are the nodes of the assigned tets, in tet order: the assembler reuses the
-        # tissue term's scatter plan for them
-        Qe = ev.info["Qe"]
-        return [(Qe, ev.info["H_e"], ("tets", ev.info["tet"]))] if len(Qe) else []
-
     def hessian(self, ev, Y, state, project):
-        # from the evaluation's own active points, tets and barycentrics (its assignment, even
-        # if `reassign` ran since): nothing is located or re-evaluated
-        ev.info["H_e"] = contact_energy.contact_hessian(ev.info["result"])
-        return self._hess(ev)
+        """Element Hessians from the evaluation's own active points, tets and barycentrics (its
+        assignment, even if `reassign` ran since): nothing is located or re-evaluated. Slots
+        1..4 are the nodes of the assigned tets, in tet order, so the assembler reuses the
+        tissue term's scatter plan for them. Exact: as blocks (the node pairs, and the brace
+        point's rows); to be projected (System.hessian, per element): the full 15 x 15."""
+        Qe = ev.info["Qe"]
+        if len(Qe) == 0:
+            return []
+        if project:
+            return [(Qe, contact_energy.contact_hessian(ev.info["result"]), ("tets", ev.info["tet"]))]
+        Hn, Hqq, Hqn = contact_energy.contact_hessian_blocks(ev.info["result"])
+        return [(Qe[:, 1:], Blocks(Hn, *UPPER, component_major=True), ("tets", ev.info["tet"])),
+                (Qe, BraceRows(Hqq, Hqn), None)]
+
+    def element_hessians(self, ev):
+        """(Qe (na,5), exact element Hessians (na,15,15)) of evaluation `ev` (for the design
+        derivatives; computed once per evaluation)."""
+        if "H_e" not in ev.info:
+            r = ev.info.get("result")
+            ev.info["H_e"] = contact_energy.contact_hessian(r) if r is not None and len(r["active"]) else None
+        return None if ev.info["H_e"] is None else (ev.info["Qe"], ev.info["H_e"])
 
 
 class StrapTerm:
@@ -362,6 +372,9 @@ class StrapTerm:
 
     def hessian(self, ev, Y, state, project):
         return [(self.Qe, ev.info["H_e"], "strap")]
+
+    def element_hessians(self, ev):
+        return self.Qe, ev.info["H_e"]
 
 
 class RegTerm:

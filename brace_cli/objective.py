@@ -269,9 +269,19 @@ class Evaluator:
         return L, dLdp - mixed
 
 
+def _brace_element_hessians(model, ev):
+    """(Qe, H_e): the exact element Hessians at evaluation `ev` of the terms whose elements
+    touch the brace points (contact, strap: `element_hessians`)."""
+    for term in model.system.terms:
+        if hasattr(term, "element_hessians"):
+            out = term.element_hessians(ev["evals"][term.name])
+            if out is not None and len(out[0]):
+                yield out
+
+
 def design_force_jacobian(model, ev):
     """∂g/∂p (n, P): how the DoF-space gradient at a fixed state changes with the design, from
-    an evaluation `ev` whose Hessian has been built (contact and strap element Hessians).
+    an evaluation `ev` with its gradient (contact and strap element Hessians).
 
     Column j: the brace points move by δX = ∂X/∂p_j; the point-space gradient changes by
     δg = H_e δX over the elements that touch the brace (contact, strap), mapped to the DoFs;
@@ -286,11 +296,7 @@ def design_force_jacobian(model, ev):
     dY = np.zeros((Q.n, 3, P))
     dY[b] = dX
     dg = np.zeros((Q.n, 3, P))
-    for name in ("contact", "strap"):
-        e = ev["evals"].get(name)
-        if e is None or e.info.get("H_e") is None or len(e.info["Qe"]) == 0:
-            continue
-        Qe, He = e.info["Qe"], e.info["H_e"]
+    for Qe, He in _brace_element_hessians(model, ev):
         d = He @ dY[Qe].reshape(len(Qe), -1, P)            # (ne,3k,P)
         dg += _sum_rows(Qe.ravel(), d.reshape(-1, 3, P), Q.n)
     M = np.stack([model.system.to_dofs(dg[:, :, j], fr) for j in range(P)], axis=1)
@@ -308,11 +314,7 @@ def design_mixed(model, ev, v):
     fr, gy = ev["frame"], ev["gy"]
     dy = model.system.tangent(v, fr)                       # J v
     dg = np.zeros_like(gy)
-    for name in ("contact", "strap"):
-        e = ev["evals"].get(name)
-        if e is None or e.info.get("H_e") is None or len(e.info["Qe"]) == 0:
-            continue
-        Qe, He = e.info["Qe"], e.info["H_e"]
+    for Qe, He in _brace_element_hessians(model, ev):
         dge = np.einsum("eij,ej->ei", He, dy[Qe].reshape(len(Qe), -1)).reshape(len(Qe), -1, 3)
         dg += _sum_rows(Qe.ravel(), dge.reshape(-1, 3), len(dg))
     b = Q.idx_brace

@@ -457,6 +457,15 @@ class Blocks:
     component_major: bool = False
 
 
+@dataclass
+class BraceRows:
+    """Hessian blocks of elements Q (ne,k) whose slot 0 is a brace point, with the other k − 1
+    slots: qq (ne,3,3) = H_00 and qn (ne,3,3(k−1)) = [H_01 … H_0,k−1]. The blocks among the
+    other slots are given separately (as Blocks of Q[:, 1:])."""
+    qq: np.ndarray
+    qn: np.ndarray
+
+
 class _Plan:
     """How one set of elements Q (ne,k) is accumulated.
 
@@ -574,6 +583,7 @@ class Assembler:
         self._lower_targets(entries, pos, low)
         self.plans = {}
         self._slot_memo = {}
+        self._row_offsets = {}  # per number of quantities beside a brace point (`_rows`)
 
     def _lower_targets(self, entries, pos, low):
         """Where the values go in the lower triangle (its CSC data index; `lower.trash` for those
@@ -718,6 +728,14 @@ class Assembler:
             else:
                 acc["pairs"].append((plan.flat.ravel(), H.values.ravel()))
             return
+        if isinstance(H, BraceRows):
+            if np.any(self.S.Q.kind[Q[:, 0]] != BRACE) or np.any(self.S.Q.kind[Q[:, 1:]] == BRACE):
+                raise RuntimeError("BraceRows input is for elements with one brace point, in slot 0")
+            Jb = frame.brace.jacobian(self.S.Q.slot[Q[:, 0]])                       # (ne,3,7)
+            JT = np.swapaxes(Jb, 1, 2)
+            acc["brace"] += np.tensordot(JT @ H.qq, Jb, axes=([0, 2], [0, 1]))
+            np.add.at(acc["rows"], self._rows(Q[:, 1:]), (JT @ H.qn).ravel())
+            return
         plan = self.plan(Q, key)
         H5 = H.reshape(ne, k, 3, k, 3)
         s = plan.slots
@@ -731,13 +749,23 @@ class Assembler:
         Jb = frame.brace.jacobian(Qb.ravel()).reshape(ne, len(plan.bslots), 3, -1)   # (ne,nbs,3,7)
         H3 = H.reshape(ne, 3 * k, 3 * k)
         if len(s):  # where J_aᵀ H_an (ne,7,3 ns) is summed in the brace rows of the quantities n
-            rows = (np.repeat(3 * self.nb * Q[:, s], 3, axis=1)[:, None, :] + offsets).ravel()
+            rows = self._rows(Q[:, s], offsets)
         for ia, a in enumerate(plan.bslots):
             JaT = np.swapaxes(Jb[:, ia], 1, 2)                      # (ne,7,3)
             for ib, b in enumerate(plan.bslots):   # brace-brace: Σ J_aᵀ H_ab J_b
                 acc["brace"] += np.tensordot(JaT @ H5[:, a, :, b, :], Jb[:, ib], axes=([0, 2], [0, 1]))
             if len(s):                             # brace-other: J_aᵀ H_an per quantity n (7x3)
                 np.add.at(acc["rows"], rows, (JaT @ H3[:, 3 * a:3 * a + 3, cols]).ravel())
+
+    def _rows(self, Qn, offsets=None):
+        """Positions in acc["rows"] (quantity, brace DoF, component) of the values J_aᵀ H_an
+        (ne,7,3 ns) of brace point a with the quantities Qn (ne,ns)."""
+        if offsets is None:
+            offsets = self._row_offsets.get(Qn.shape[1])
+            if offsets is None:
+                offsets = self._row_offsets[Qn.shape[1]] = \
+                    (3 * np.arange(self.nb))[:, None] + np.tile(np.arange(3), Qn.shape[1])
+        return (np.repeat(3 * self.nb * Qn, 3, axis=1)[:, None, :] + offsets).ravel()
 
     def _slot_layout(self, k, s, pa, pb):
         """For elements of k slots with non-brace slots s and their pairs (pa, pb): the flat
@@ -871,7 +899,7 @@ class System:
         Σ J_eᵀ H_e J_e + geometric terms. With `project`, every block (element Hessians not
         already projected by their term, and the geometric blocks) is made PSD, so the Newton
         matrix is positive definite and the step a descent direction. The element Hessians
-        are stored on the term evaluations (`hess`, contact/strap `info["H_e"]`).
+        are stored on the term evaluations (`hess`).
         """
         A = self.assembler
         fr, gy, state = ev["frame"], ev["gy"], ev["state"]

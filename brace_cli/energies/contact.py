@@ -46,6 +46,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..rigid import cross
+from .tissue import UPPER
 
 __all__ = [
     "rest_signed_distance",
@@ -53,6 +54,7 @@ __all__ = [
     "TetLocator",
     "contact_terms",
     "contact_hessian",
+    "contact_hessian_blocks",
     "barycentric_gradients",
 ]
 
@@ -447,18 +449,50 @@ def contact_terms(q, weights, x_nodes, tets, phi, tet_index, k_c, hessian=False,
     return out
 
 
-def contact_hessian(r):
-    r"""Element Hessians ``(na,15,15)`` k_c w_k (ψ'' J Jᵀ + ψ' ∇²φ) of a ``contact_terms``
-    result ``r`` (its active points, tets and barycentrics: nothing is located or recomputed)."""
+def contact_hessian_blocks(r):
+    r"""The blocks of the element Hessians k_c w_k (ψ'' J Jᵀ + ψ' ∇²φ) of a ``contact_terms``
+    result ``r`` (its active points, tets and barycentrics: nothing is located or recomputed),
+    in the form the assembler takes them (the full 15×15 matrices are never formed).
+
+    With the slot scalars and vectors of the module doc (s = (1, −b), m = (0, −∇b)),
+    α = k_c w ψ'', β = k_c w ψ', the (s, t) block is α s_s s_t g gᵀ + β (s_t g m_sᵀ + s_s m_t gᵀ):
+
+      ``Hn (3,3,na,10)``  tet node pairs (a, b) of ``tissue.UPPER``, component-major:
+                          α b_a b_b g gᵀ + β (b_b g ∇b_aᵀ + b_a ∇b_b gᵀ)
+      ``Hqq (na,3,3)``    brace point with itself: α g gᵀ
+      ``Hqn (na,3,12)``   brace point with node a (columns 3a..3a+2): −α b_a g gᵀ − β ∇b_a gᵀ
+
+    Computed component-major (element index last), where numpy's loops are long.
+    """
     s, g, G, J, kw, dpsi, d2psi = r["hessian_data"]
     na = len(kw)
-    m = np.concatenate([np.zeros((na, 1, 3)), -G], axis=1)        # (na,5,3)
-    # ∂²φ/∂z_s,i ∂z_t,j = A + Aᵀ, A_(s,i),(t,j) = g_i K_s,(t,j), K_s,(t,j) = m_s,j s_t
-    # (15-long inner axes: numpy is slow on trailing axes of 3)
-    K = (m[:, :, None, :] * s[:, None, :, None]).reshape(na, 5, 1, 15)
-    A = (K * (kw * dpsi)[:, None, None, None] * g[:, None, :, None]).reshape(na, 15, 15)
-    Jf = J.reshape(na, 15)
-    H = (Jf * (kw * d2psi)[:, None])[:, :, None] * Jf[:, None, :]
-    H += A
-    H += A.transpose(0, 2, 1)
+    b = -s[:, 1:].T                                                      # (4,na)
+    al, be = kw * d2psi, kw * dpsi
+    ia, ib = UPPER
+    gc, Gc = np.ascontiguousarray(g.T), np.ascontiguousarray(G.transpose(1, 2, 0))  # (3,na), (4,3,na)
+    gg = gc[:, None] * gc[None, :]                                       # g gᵀ (3,3,na)
+    gG = gc[None, :, None] * Gc[:, None, :]                              # g ∇b_aᵀ (4,3,3,na)
+    Gg = np.swapaxes(gG, 1, 2)                                           # ∇b_a gᵀ
+    Hn = (al * b[ia] * b[ib])[:, None, None] * gg                        # (10,3,3,na)
+    Hn += (be * b[ib])[:, None, None] * gG[ia]
+    Hn += (be * b[ia])[:, None, None] * Gg[ib]
+    Hqn = -(al * b)[:, None, None] * gg - be * Gg                        # (4,3,3,na)
+    return (Hn.transpose(1, 2, 3, 0), np.ascontiguousarray((al * gg).transpose(2, 0, 1)),
+            np.ascontiguousarray(Hqn.transpose(3, 1, 0, 2)).reshape(na, 3, 12))
+
+
+def contact_hessian(r):
+    r"""Element Hessians ``(na,15,15)`` (slots q, x_0..x_3) from ``contact_hessian_blocks``."""
+    Hn, Hqq, Hqn = contact_hessian_blocks(r)
+    na = len(Hqq)
+    Hn = np.moveaxis(Hn, (0, 1), (2, 3))                                 # (na,10,3,3)
+    H = np.empty((na, 5, 3, 5, 3))
+    H[:, 0, :, 0] = Hqq
+    Hqn = Hqn.reshape(na, 3, 4, 3)
+    for a in range(4):
+        H[:, 0, :, a + 1] = Hqn[:, :, a]
+        H[:, a + 1, :, 0] = np.swapaxes(Hqn[:, :, a], 1, 2)
+    for p, (a, b) in enumerate(zip(*UPPER)):
+        H[:, a + 1, :, b + 1] = Hn[:, p]
+        H[:, b + 1, :, a + 1] = np.swapaxes(Hn[:, p], 1, 2)
     return H.reshape(na, 15, 15)
