@@ -146,6 +146,7 @@ class BraceMap:
         self.p = np.asarray(p, float).copy()
         self.d, self.dd_dp = self.geo.design_transform(self.ref, self.p, self.heights, self.center_x)
         self.r = self.d - self.hinge
+        self.r_half = [self.r[idx] for idx in self.half_index]  # gathered once per design
 
     def frame(self, q):
         return BraceFrame(self, q)
@@ -163,12 +164,11 @@ class BraceFrame:
     def __init__(self, bmap, q):
         from .brace import _half_rotations
         self.map, self.q = bmap, np.asarray(q, float)
-        r = bmap.r
-        X = np.empty_like(r)
+        X = np.empty_like(bmap.r)
         self.halves = []
-        for idx, sigma in zip(bmap.half_index, (-1.0, 1.0)):  # LEFT (σ = −1), RIGHT (σ = +1)
+        for idx, r, sigma in zip(bmap.half_index, bmap.r_half, (-1.0, 1.0)):  # LEFT (σ = −1), RIGHT (σ = +1)
             G0, G1, G2 = _half_rotations(self.q[3:6], self.q[6], sigma)
-            X[idx] = r[idx] @ G0.T
+            X[idx] = r @ G0.T
             self.halves.append((idx, G0, G1, G2))
         self.X = X + bmap.hinge + self.q[:3]
         self._half_of = bmap.half
@@ -190,7 +190,7 @@ class BraceFrame:
 
     def _moments(self, g):
         """M = Σ_b g_b r_bᵀ per half, for point-space vectors g (n_points,3)."""
-        return [(g[idx].T @ self.map.r[idx], G0, G1, G2) for idx, G0, G1, G2 in self.halves]
+        return [(g[idx].T @ r, G0, G1, G2) for (idx, G0, G1, G2), r in zip(self.halves, self.map.r_half)]
 
     def grad(self, g):
         """Σ_b (∂X_b/∂q)ᵀ g_b (7,)."""
@@ -210,8 +210,8 @@ class BraceFrame:
     def apply(self, v):
         """(∂X/∂q) v (n_points,3) for a brace-DoF direction v (7,)."""
         out = np.empty_like(self.X)
-        for idx, G0, G1, G2 in self.halves:
-            out[idx] = self.map.r[idx] @ np.einsum("k,kij->ij", v[3:], G1).T
+        for (idx, G0, G1, G2), r in zip(self.halves, self.map.r_half):
+            out[idx] = r @ np.einsum("k,kij->ij", v[3:], G1).T
         return out + v[:3]
 
     def design_grad(self, g):

@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-from .rigid import exp_so3, geometric_block, orthonormalize, skew
+from .rigid import cross, exp_so3, geometric_block, orthonormalize, skew
 
 FREE, POINT, VECTOR, BRACE, CONST = 0, 1, 2, 3, 4
 WIDTH = 7  # most DoFs one quantity depends on (a brace point: 6 rigid + hinge)
@@ -940,7 +940,9 @@ class System:
         i = Q.idx_bone
         if len(i):
             g = gy[i]
-            ft = np.concatenate([Q.bone_delta[:, None] * g, np.cross(fr.w, g)], axis=1)   # (nb,6)
+            ft = np.empty((len(i), 6))                                  # (nb,6): force, torque w × g
+            np.multiply(Q.bone_delta[:, None], g, out=ft[:, :3])
+            cross(fr.w, g, out=ft[:, 3:])
             nfb, nb = int(self.layout.bone_free.sum()), self.layout.n_brace
             gx[nb:nb + 6 * nfb] += _sum_rows(Q.bone_slot, ft, nfb).ravel()   # the bones' DoFs, in order
         if fr.brace is not None:
@@ -955,7 +957,7 @@ class System:
         i = Q.idx_bone
         if len(i):
             vb = v[Q.bone_dofs]
-            dy[i] = Q.bone_delta[:, None] * vb[:, :3] + np.cross(vb[:, 3:], fr.w)
+            dy[i] = Q.bone_delta[:, None] * vb[:, :3] + cross(vb[:, 3:], fr.w)
         if fr.brace is not None:
             dy[Q.idx_brace] = fr.brace.apply(v[:self.layout.n_brace])
         return dy
