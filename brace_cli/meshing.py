@@ -41,7 +41,20 @@ def tetrahedralize(skin_vertices, skin_faces, sample_points, sample_bone, cfg):
     used[tets] = True
     if not used[:ns].all():
         raise MeshingError("some skin vertices belong to no tetrahedron")
-    return nodes, tets, attached
+    return nodes, ordered(tets), attached
+
+
+def ordered(tets):
+    """The same positively oriented tets, each with its nodes ascending up to an even
+    permutation (orientation kept: the last two swapped where sorting is odd), in
+    lexicographic order. Neighbouring tets then share nodes, and so the Hessian accumulation
+    (element index fastest, per node pair) writes to nearby memory."""
+    perm = np.argsort(tets, axis=1, kind="stable")
+    # parity of each sorting permutation: the number of inversions
+    odd = sum((perm[:, i] > perm[:, j]).astype(int) for i in range(4) for j in range(i + 1, 4)) % 2 == 1
+    perm[odd, 2], perm[odd, 3] = perm[odd, 3].copy(), perm[odd, 2].copy()
+    t = np.take_along_axis(tets, perm, axis=1)
+    return t[np.lexsort(t.T[::-1])]
 
 
 @contextlib.contextmanager

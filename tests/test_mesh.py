@@ -33,3 +33,20 @@ def test_inspect_prints_quality(coarse_s1):
     assert r.returncode == 0, r.stderr
     line = next(s for s in r.stdout.splitlines() if s.startswith("mesh quality"))
     assert "min dihedral" in line and "radius-edge" in line
+
+
+def test_tet_order_keeps_every_tet_and_its_orientation():
+    """meshing.ordered: the same tets (as node sets), each still positively oriented, with its
+    nodes ascending up to the last two (an even permutation), and the tets sorted; on random
+    tets, where about half the sorting permutations are odd."""
+    from brace_cli.meshing import orient_positive, ordered, signed_volumes
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=(60, 3))
+    tets = orient_positive(x, np.array([rng.choice(60, 4, replace=False) for _ in range(300)]))
+    out = ordered(tets)
+    assert np.all(signed_volumes(x, out) > 0)
+    key = lambda t: sorted(map(tuple, np.sort(t, axis=1)))  # noqa: E731
+    assert key(out) == key(tets)
+    assert np.all(out[:, 0] < out[:, 1]) and np.all(out[:, 1] < np.minimum(out[:, 2], out[:, 3]))
+    assert 0.3 < np.mean(out[:, 2] > out[:, 3]) < 0.7  # odd sorts: the last two swapped
+    assert np.all(np.diff(out[:, 0]) >= 0)
