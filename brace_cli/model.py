@@ -9,7 +9,7 @@ it knows whether to project), reusing what the evaluation computed.
 import numpy as np
 
 from .energies import contact as contact_energy
-from .energies.joints import joint_terms
+from .energies.joints import joint_gradient, joint_hessian
 from .energies.loads import applied_force_terms, applied_moment_terms
 from .energies.regularization import regularization_terms
 from .energies.strap import strap_terms
@@ -92,14 +92,17 @@ class JointTerm:
         if prev is not None and not hessian and prev.info.get("Y") is Y:
             return prev
         y = Y[self.Qe]
-        E, g, H = joint_terms(y[:, 0], y[:, 1], y[:, 2:5], y[:, 5:8], self.kt, self.kr, hessian=hessian)
-        return TermEval(float(E.sum()), self.Qe.ravel(), g.reshape(-1, 3),
-                        [(self.Qe, H, "joints")] if hessian else [], info={"Y": Y})
+        E, g, parts = joint_gradient(y[:, 0], y[:, 1], y[:, 2:5], y[:, 5:8], self.kt, self.kr)
+        ev = TermEval(float(E.sum()), self.Qe.ravel(), g.reshape(-1, 3), info={"Y": Y, "parts": parts})
+        if hessian:
+            ev.hess = self.hessian(ev, Y, state, project)
+        return ev
 
     def hessian(self, ev, Y, state, project):
+        """From the evaluation's own angles and their derivatives (nothing recomputed)."""
         if len(self.Qe) == 0:
             return []
-        return self.evaluate(Y, state, True, True, project).hess
+        return [(self.Qe, joint_hessian(ev.info["parts"]), "joints")]
 
 
 class LoadTerm:

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["angle_derivatives", "joint_angles", "joint_displacement", "joint_terms"]
+__all__ = ["angle_derivatives", "joint_angles", "joint_displacement", "joint_gradient", "joint_hessian", "joint_terms"]
 
 _CYCLIC = ((0, 1, 2), (1, 2, 0), (2, 0, 1))
 
@@ -126,6 +126,13 @@ def joint_terms(pa, pb, ua, ub, kt, kr, hessian=False):
     slot order [pa, pb, ua0, ua1, ua2, ub0, ub1, ub2].  H is exact (not projected): it is
     indefinite away from rest; callers needing PSD must handle that.
     """
+    energy, grad, parts = joint_gradient(pa, pb, ua, ub, kt, kr)
+    return energy, grad, joint_hessian(parts) if hessian else None
+
+
+def joint_gradient(pa, pb, ua, ub, kt, kr):
+    """``joint_terms`` without the Hessian: (energy, grad, parts), where ``parts`` is what
+    ``joint_hessian`` needs (so that the Hessian of an evaluated state recomputes nothing)."""
     pa = np.asarray(pa, dtype=float)
     pb = np.asarray(pb, dtype=float)
     ua = np.asarray(ua, dtype=float)
@@ -136,8 +143,7 @@ def joint_terms(pa, pb, ua, ub, kt, kr, hessian=False):
 
     d = pa - pb
     t = np.einsum("nx,nix->ni", d, ub)
-    out = angle_derivatives(ua, ub, order="parts" if hessian else 1)
-    theta, dtheta = out[0], out[1]
+    theta, dtheta, angle_parts = angle_derivatives(ua, ub, order="parts")
     energy = 0.5 * np.sum(kt * t**2, axis=1) + 0.5 * np.sum(kr * theta**2, axis=1)
 
     # dt[n, i] = ∇t_i as (8, 3)
@@ -149,10 +155,13 @@ def joint_terms(pa, pb, ua, ub, kt, kr, hessian=False):
     dt = dt.reshape(nj, 3, 24)
     grad = np.einsum("ni,nia->na", kt * t, dt)
     grad[:, 6:] += np.einsum("ni,nia->na", kr * theta, dtheta)
-    grad = grad.reshape(nj, 8, 3)
-    if not hessian:
-        return energy, grad, None
+    return energy, grad.reshape(nj, 8, 3), (kt, kr, t, dt, theta, dtheta, angle_parts)
 
+
+def joint_hessian(parts):
+    """The exact Hessian (nj,24,24) of ``joint_terms`` from ``joint_gradient``'s ``parts``."""
+    kt, kr, t, dt, theta, dtheta, (s, c, gs, gc, r2) = parts
+    nj = len(t)
     H = np.swapaxes(kt[:, :, None] * dt, 1, 2) @ dt                 # Σ_i kt_i ∇t_i ∇t_iᵀ
     eye = np.eye(3)
     for i in range(3):
@@ -164,7 +173,6 @@ def joint_terms(pa, pb, ua, ub, kt, kr, hessian=False):
         H[:, u:u + 3, 3:6] -= w
     # Σ_i kr_i (∇θ_i ∇θ_iᵀ + θ_i ∇²θ_i), with ∇²θ_i (angle_derivatives) contracted with the
     # weights w_i = kr_i θ_i term by term: 18 x 18 per joint, never 3 x 18 x 18
-    s, c, gs, gc, r2 = out[2]
     w = kr * theta
     T = lambda a: np.swapaxes(a, 1, 2)  # noqa: E731
     Hr = T(kr[:, :, None] * dtheta) @ dtheta
@@ -173,4 +181,4 @@ def joint_terms(pa, pb, ua, ub, kt, kr, hessian=False):
     gcb = (w * 2.0 * s * c / r2**2)[:, :, None]
     Hr += T(gsa) @ gc + T(gc) @ gsa - T(gcb * gs) @ gs + T(gcb * gc) @ gc
     H[:, 6:, 6:] += Hr
-    return energy, grad, H
+    return H
