@@ -9,11 +9,16 @@ exactly as in the full run, without the adjoint, the other meshes and the optimi
 Issue 7 keys (ratios measured in one run; absolute figures beside them):
 
 * newton_iter_over_factor: one Newton iteration / one CHOLMOD numeric factorisation, braced S1
-  at the default ("paper-scale") mesh. A Newton iteration is the wall time of the whole braced
-  equilibrium from rest (Evaluator.equilibrium: every Newton iteration of every contact
-  re-assignment pass, their line searches and the re-assignments) divided by the number of
-  iterations; the factorisation is the median of 7 numeric refactorisations of the exact
-  Hessian at the equilibrium.
+  at the default ("paper-scale") mesh, CPU time. The iteration is the one Newton repeats in the
+  converged part of every solve, piece by piece at the equilibrium (medians of 7): the exact
+  Hessian from the state's evaluation, a numeric factorisation, the back-substitution, and the
+  line search's trial, evaluated with its gradient as Newton does with the exact Hessian. The
+  factorisation (in the iteration and as the denominator) is the median of every numeric
+  factorisation timed in this child: those of the cold equilibria (projected and exact
+  Hessians) and the 7 above. newton_iter_over_factor_cold: the mean iteration of the whole
+  braced equilibrium from rest instead (Evaluator.equilibrium: projected iterations, contact
+  re-location and re-assignment passes included; CG iterations that reuse a factorisation
+  make some iterations cheaper than one factorisation).
 * adjoint_over_forward: adjoint gradient time / warm-started forward solve time after a small
   design change (median over 3 changes, each warm-started from the previous equilibrium).
 * fd_over_adjoint_K3/K6/K12: `optimize` time with finite-difference gradients / with adjoint
