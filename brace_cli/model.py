@@ -326,7 +326,7 @@ class ContactTerm:
         act = r["active"]
         Qe = np.concatenate([self.bq[act][:, None], self.node_q[r["tets"]]], axis=1)
         ev = TermEval(float(r["energy"]), Qe.ravel(), r["grad"].reshape(-1, 3),
-                      info={"Qe": Qe, "grad_e": r["grad"], "result": r,
+                      info={"Qe": Qe, "result": r,
                             "tet": assign[act], "Y": Y, "assign": assign})
         if hessian:
             ev.hess = self.hessian(ev, Y, state, project)
@@ -371,7 +371,7 @@ class StrapTerm:
         E, g, H = strap_terms(Y[self.Qe[:, 0]], Y[self.Qe[:, 1]], self.k)
         return TermEval(float(np.sum(E)), self.Qe.ravel(), g.reshape(-1, 3),
                         [(self.Qe, H, "strap")] if hessian else [],
-                        info={"Qe": self.Qe, "grad_e": g, "H_e": H})
+                        info={"Qe": self.Qe, "H_e": H})
 
     def hessian(self, ev, Y, state, project):
         return [(self.Qe, ev.info["H_e"], "strap")]

@@ -181,12 +181,9 @@ class Quantities:
         dofs[k == BRACE, :] = np.arange(WIDTH)
         self.dofs = dofs  # DoFs each quantity depends on (-1 padded)
         self.idx_free = np.flatnonzero(free)
-        self.idx_point = np.flatnonzero(k == POINT)
-        self.idx_vector = np.flatnonzero(k == VECTOR)
         self.idx_bone = np.flatnonzero(onbone)
         self.idx_brace = np.flatnonzero(k == BRACE)
         self.idx_nodes = np.flatnonzero(self.node >= 0)
-        self.idx_const_node = np.flatnonzero((k == CONST) & (self.node >= 0))
         self.idx_const_bone = np.flatnonzero((k == CONST) & (self.node < 0))
         # structured Jacobians: position of each quantity in its kind's list, bone slots, δ
         self.slot = np.full(self.n, -1)
