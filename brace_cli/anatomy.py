@@ -20,11 +20,11 @@ from scipy.interpolate import PchipInterpolator
 from scipy.spatial import cKDTree
 
 from .cobb import cobb_angle
+from .config import VERTEBRAE
 
 __all__ = ["VERTEBRAE", "ANATOMY_DEFAULTS", "Anatomy", "anatomy_config", "build_anatomy",
            "bone_names", "point_mesh_distance", "winding_number"]
 
-VERTEBRAE = [f"T{i}" for i in range(1, 13)] + [f"L{i}" for i in range(1, 6)]
 _NV = len(VERTEBRAE)  # 17
 _NT = 12  # thoracic vertebrae / rib pairs
 

@@ -10,8 +10,11 @@ from pathlib import Path
 
 import yaml
 
-from .anatomy import VERTEBRAE
 from .errors import ConfigError
+
+#: The vertebrae of the model, top to bottom (anatomy, subject files, design bounds). Defined
+#: here, a light module, so that parsing settings does not import the anatomy's scipy.
+VERTEBRAE = [f"T{i}" for i in range(1, 13)] + [f"L{i}" for i in range(1, 6)]
 
 PIPELINE_DIR = Path(__file__).resolve().parent.parent / "pipelines"
 DEFAULT_PIPELINE = PIPELINE_DIR / "default.yaml"

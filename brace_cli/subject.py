@@ -2,10 +2,8 @@
 import re
 from pathlib import Path
 
-from .config import read_yaml
+from .config import VERTEBRAE, read_yaml
 from .errors import InputError
-
-VERTEBRAE = [f"T{i}" for i in range(1, 13)] + [f"L{i}" for i in range(1, 6)]
 
 CURVE_KEYS = {"cobb_deg", "apex", "upper_end", "lower_end", "convex_side"}
 TOP_KEYS = {"id", "sex", "age_years", "height_cm", "curve", "secondary_curves",
