@@ -16,11 +16,11 @@ assembled in two steps (Assembler):
    points, 0 for directions; one (3,6) matrix per bone quantity and frame), so the pair block
    is B, J_aᵀ B, B J_b or J_aᵀ B J_b (batched products). Pairs that involve a brace point
    (3×7 Jacobian) are gathered into the brace's dense rows: 7×3 blocks J_bᵀ H_bn per other
-   quantity n, then mapped.
+   quantity n, then mapped. They come from full element Hessians, or (the contact's exact
+   Hessian) as `BraceRows`: the brace point's own block and its blocks with the others.
 
 Only the lower triangle (rows ≥ cols) is assembled: CHOLMOD reads nothing else. A block
-above the diagonal goes to its mirror position transposed (by the scatter targets, no
-copies); a block inside one bone's diagonal 6×6 block from two different quantities counts
+above the diagonal goes to its mirror position transposed (by the scatter targets); a block inside one bone's diagonal 6×6 block from two different quantities counts
 as M + Mᵀ (its diagonal twice); the upper halves of symmetric diagonal blocks are dropped.
 The result is a `SymmetricCSC` (`.lower` for CHOLMOD, `@` for products).
 
@@ -642,10 +642,9 @@ class Assembler:
         self.targets = np.concatenate(targets)
 
     # -- plans: element slots -> pair data ----------------------------------------------------
-    def _flat(self, qa, qb, component_major=False, pos=None):
+    def _flat(self, qa, qb, pos=None):
         """Accumulation indices (…,3,3) (`_pmap` of the pair-data indices) of the blocks
-        (qa, qb) (any shape), or (3,3,…) if `component_major`; the trash block for pairs with a
-        constant quantity. `pos`: the pair indices, if known (-1 for the constant ones)."""
+        (qa, qb) (any shape); the trash block for pairs with a constant quantity. `pos`: the pair indices, if known (-1 for the constant ones)."""
         Q = self.S.Q
         if pos is not None:
             const = pos < 0
@@ -669,11 +668,12 @@ class Assembler:
                 if k != i:
                     out[i, k] += rev2 * (k - i)
         out = self._pmap[out]  # free-free blocks straight to the lower triangle
-        return out if component_major else np.ascontiguousarray(np.moveaxis(out, (0, 1), (-2, -1)))
+        return np.ascontiguousarray(np.moveaxis(out, (0, 1), (-2, -1)))
 
     def plan(self, Q, key, pairs=None, component_major=False):
         """Plan for elements Q (ne,k); `pairs` = (a, b) slot pairs of Blocks input (else all a ≤ b);
-        `component_major`: also the indices in that order (Blocks.component_major)."""
+        `component_major`: also the indices in the memory order of the tissue's blocks
+        (Blocks.component_major), computed now rather than in the first iteration."""
         if isinstance(key, str) and key in self.plans:
             return self.plans[key]
         isb = self.S.Q.kind[Q] == BRACE
@@ -682,7 +682,7 @@ class Assembler:
         if np.any(isb[:, slots]):
             raise RuntimeError("a brace quantity shares an element slot with other quantities")
         pa, pb = pairs if pairs is not None else _triu(len(slots))
-        tissue, cm = self.plans.get("tissue"), None
+        tissue = self.plans.get("tissue")
         if isinstance(key, tuple) and key[0] == "tets" and tissue is not None \
                 and np.array_equal(pa, tissue.pa) and np.array_equal(pb, tissue.pb):
             flat = tissue.flat[key[1]]  # the non-brace slots are these tissue tets' nodes, in order
@@ -690,14 +690,10 @@ class Assembler:
             Qs = Q[:, slots]
             known = None  # the static elements' pair indices, when these are they
             if len(bslots) == 0:
-                iu = np.triu_indices(Q.shape[1])
+                iu = _triu(Q.shape[1])
                 if np.array_equal(pa, iu[0]) and np.array_equal(pb, iu[1]):
                     known = next((pos for E0, pos in self._static_pairs if E0 is Q), None)
-            if component_major:  # both orders of the same indices, one computed
-                cm = self._flat(Qs[:, pa], Qs[:, pb], component_major=True, pos=known)
-                flat = np.ascontiguousarray(np.moveaxis(cm, (0, 1), (-2, -1)))
-            else:
-                flat = self._flat(Qs[:, pa], Qs[:, pb], pos=known)
+            flat = self._flat(Qs[:, pa], Qs[:, pb], pos=known)
         plan = _Plan(slots, bslots, pa, pb, flat)
         if component_major:
             # the tissue's element_hessian_blocks stores its (3,3,ne,P) blocks pair-major, i.e.
@@ -714,7 +710,8 @@ class Assembler:
                 "brace": np.zeros((self.nb, self.nb))}
 
     def add(self, acc, Q, H, key, frame):
-        """Accumulate element Hessians of elements Q (ne,k): H (ne,3k,3k) or Blocks."""
+        """Accumulate element Hessians of elements Q (ne,k): H (ne,3k,3k), Blocks, or BraceRows
+        (slot 0 a brace point; its blocks with the other slots)."""
         ne, k = Q.shape
         if isinstance(H, Blocks):
             plan = self.plan(Q, key, (H.a, H.b))
