@@ -342,14 +342,14 @@ class ContactTerm:
         if len(Qe) == 0:
             return []
         if project:
-            return [(Qe, contact_energy.contact_hessian(ev.info["result"]), ("tets", ev.info["tet"]))]
+            return [(Qe, self.element_hessians(ev)[1], ("tets", ev.info["tet"]))]
         Hn, Hqq, Hqn = contact_energy.contact_hessian_blocks(ev.info["result"])
         return [(Qe[:, 1:], Blocks(Hn, *UPPER, component_major=True), ("tets", ev.info["tet"])),
                 (Qe, BraceRows(Hqq, Hqn), None)]
 
     def element_hessians(self, ev):
         """(Qe (na,5), exact element Hessians (na,15,15)) of evaluation `ev` (for the design
-        derivatives; computed once per evaluation)."""
+        derivatives, and to be projected; computed once per evaluation)."""
         if "H_e" not in ev.info:
             r = ev.info.get("result")
             ev.info["H_e"] = contact_energy.contact_hessian(r) if r is not None and len(r["active"]) else None
