@@ -71,17 +71,6 @@ def _edge_matrix(x, tets):
     return np.swapaxes(X[:, 1:, :] - X[:, :1, :], 1, 2)
 
 
-def _cross0(a, b, out):
-    """a × b over the first axis (3, …) into ``out`` (3, …): component-major vectors."""
-    np.multiply(a[1], b[2], out=out[0])
-    out[0] -= a[2] * b[1]
-    np.multiply(a[2], b[0], out=out[1])
-    out[1] -= a[0] * b[2]
-    np.multiply(a[0], b[1], out=out[2])
-    out[2] -= a[1] * b[0]
-    return out
-
-
 def _det3(A):
     """det of (..., 3, 3) by the triple product of the rows, a₀·(a₁×a₂)."""
     return np.einsum("...i,...i->...", A[..., 0, :], cross(A[..., 1, :], A[..., 2, :]))
@@ -321,7 +310,7 @@ class ComponentMajor:
             np.multiply(Ds[:, k, None, :], self.Dc[None, k], out=tmp)
             F += tmp
         e = Ds.transpose(1, 0, 2)                                           # e[k, i, e]: the edges
-        c = _cross0(e[1], e[2], np.empty((3, self.m)))
+        c = cross(e[1].T, e[2].T, out=np.empty((3, self.m)).T).T  # component-major (3,m) rows
         det = e[0][0] * c[0] + e[0][1] * c[1] + e[0][2] * c[2]
         return F, det / (6.0 * self.volume)
 
@@ -344,9 +333,9 @@ class ComponentMajor:
         ok = J > 0
         Js = np.where(ok, J, 1.0)
         cof = np.empty((3, 3, self.m))                                      # cof[r] = f_{r+1} × f_{r+2}
-        _cross0(F[1], F[2], cof[0])
-        _cross0(F[2], F[0], cof[1])
-        _cross0(F[0], F[1], cof[2])
+        cross(F[1].T, F[2].T, out=cof[0].T)
+        cross(F[2].T, F[0].T, out=cof[1].T)
+        cross(F[0].T, F[1].T, out=cof[2].T)
         cof /= Js
         return F.transpose(2, 0, 1), J, ok, np.log(Js), cof.transpose(2, 0, 1)
 
