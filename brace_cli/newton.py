@@ -198,8 +198,10 @@ def solve(system, state, settings=None, factorizer=None, label="equilibrium", re
 
     Per iteration: one Hessian, built from the evaluation that gave the residual (no second
     evaluation of the state), one numeric factorisation (near equilibrium: CG preconditioned
-    by the previous one, `reuse_factor_below_N`), and energy-only line-search trials; the
-    accepted point's gradient is its one gradient evaluation. `info.evaluation` is the final
+    by the previous one, `reuse_factor_below_N`), and line-search trials that are energy-only,
+    except the first with the exact Hessian, which carries its gradient (the full step is then
+    almost always taken); the accepted point's gradient is its one gradient evaluation (after
+    a relaxed step that did not pay off, Newton goes back to the checkpoint: the watchdog). `info.evaluation` is the final
     state's evaluation (the adjoint builds its exact Hessian from it).
     """
     s = settings or SolverSettings()

@@ -305,7 +305,7 @@ def design_force_jacobian(model, ev):
 
 
 def design_mixed(model, ev, v):
-    """vᵀ ∂²W/∂x∂p = −vᵀ ∂f/∂p from a `hessian=True` evaluation `ev`.
+    """vᵀ ∂²W/∂x∂p = −vᵀ ∂f/∂p from an evaluation `ev` with its gradient.
 
     Σ_b δg_b·∂X_b/∂p + g_b·(∂²X_b/∂q∂p v_q), δg = H_e J_e v over the elements that touch
     the brace (contact, strap): W depends on p only through the brace points X_b.

@@ -57,7 +57,8 @@ def angle_derivatives(ua, ub, order=2):
     ∇²θ_i = (c ∇²s − s ∇²c) / r² + [(s² − c²)(∇s ∇cᵀ + ∇c ∇sᵀ) − 2 s c (∇s ∇sᵀ − ∇c ∇cᵀ)] / r⁴.
 
     Returns ``theta`` (order 0), ``(theta, dtheta (n,3,18))`` (order 1) or
-    ``(theta, dtheta, d2theta (n,3,18,18))`` (order 2); the 18 = 3*slot + coord over the six axis
+    ``(theta, dtheta, d2theta (n,3,18,18))`` (order 2), or ``(theta, dtheta, (s, c, ∇s, ∇c, r²))``
+    (order ``"parts"``: what ``joint_hessian`` contracts itself); the 18 = 3*slot + coord over the six axis
     slots.  ∇θ is undefined where s = c = 0, which needs a relative rotation ≥ 90°.
     """
     ua = np.asarray(ua, dtype=float)
@@ -89,7 +90,7 @@ def angle_derivatives(ua, ub, order=2):
     gc = gc.reshape(n, 3, 18)
     r2 = s**2 + c**2
     dtheta = (c[..., None] * gs - s[..., None] * gc) / r2[..., None]
-    if order == "parts":  # joint_terms contracts ∇²θ with its weights itself
+    if order == "parts":  # joint_hessian contracts ∇²θ with its weights itself
         return theta, dtheta, (s, c, gs, gc, r2)
     if order == 1:
         return theta, dtheta
