@@ -49,4 +49,4 @@ def test_tet_order_keeps_every_tet_and_its_orientation():
     assert key(out) == key(tets)
     assert np.all(out[:, 0] < out[:, 1]) and np.all(out[:, 1] < np.minimum(out[:, 2], out[:, 3]))
     assert 0.3 < np.mean(out[:, 2] > out[:, 3]) < 0.7  # odd sorts: the last two swapped
-    assert np.all(np.diff(out[:, 0]) >= 0)
+    assert np.array_equal(np.lexsort(out.T[::-1]), np.arange(len(out)))  # rows in lexicographic order

@@ -55,8 +55,9 @@ def test_relaxed_step_that_pays_off_is_kept():
     sysm = Separable()
     x, info = solve(sysm, np.array([2.0]), SolverSettings(**SETTINGS))
     assert info.converged and abs(x[0]) < 1e-9 and sysm.accepted[:3] == [2.0, -8.0, 0.125]
-    x, info = solve(Separable(), np.array([0.9]), SolverSettings(**SETTINGS))
-    assert info.converged and abs(x[0]) < 1e-9
+    sysm = Separable()
+    x, info = solve(sysm, np.array([0.9]), SolverSettings(**SETTINGS))
+    assert info.converged and abs(x[0]) < 1e-9 and sysm.accepted[:2] == pytest.approx([0.9, -0.729])
 
 
 @pytest.mark.parametrize("case", ["refresh", "disabled"])

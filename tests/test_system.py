@@ -110,7 +110,9 @@ def _assert_same_as_general(n, starts, segments):
 
 def test_block_pattern_equals_general_toy(model, monkeypatch):
     """Bones (6-DoF groups, their θθ sub-blocks) and free nodes."""
-    for args in _pattern_inputs(monkeypatch, lambda: Model(toy_trunk(), toy_config())):
+    seen = _pattern_inputs(monkeypatch, lambda: Model(toy_trunk(), toy_config()))
+    assert seen
+    for args in seen:
         _assert_same_as_general(*args)
 
 
