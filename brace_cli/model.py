@@ -13,8 +13,9 @@ from .energies.joints import joint_gradient, joint_hessian
 from .energies.loads import applied_force_terms, applied_moment_terms
 from .energies.regularization import regularization_terms
 from .energies.strap import strap_terms
-from .energies.tissue import UPPER, ComponentMajor, element_hessian_blocks, shape_gradients, tet_reference
-from .system import Blocks, BraceRows, Layout, Quantities, State, System, TermEval
+from .energies.tissue import (UPPER, ComponentMajor, element_hessian_blocks, exact_hessian_scatter,
+                               shape_gradients, tet_reference)
+from .system import Blocks, BraceRows, Layout, Quantities, Scatter, State, System, TermEval
 
 
 class TissueTerm:
@@ -60,6 +61,9 @@ class TissueTerm:
         return ev
 
     def hessian(self, ev, Y, state, project):
+        if not project:  # the exact Hessian: summed into the assembly by a compiled loop
+            add = exact_hessian_scatter(ev.info["kin"], self.volume, self.mu_e, self.lam_e, self.GG, self.cm.Gt)
+            return [(self.Qe, Scatter(add, *UPPER), "tissue")]
         Hb = element_hessian_blocks(*ev.info["kin"], self.G, self.volume, self.mu_e, self.lam_e,
                                     project=project, GG=self.GG, Gt=self.cm.Gt)
         return [(self.Qe, Blocks(Hb, *UPPER, component_major=True), "tissue")]

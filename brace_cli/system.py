@@ -455,6 +455,16 @@ class Blocks:
 
 
 @dataclass
+class Scatter:
+    """Element Hessians that their term sums into the assembly itself (a compiled loop, no values
+    array): ``add(acc, flat, skip)`` adds entry (i, k) of the block of slot pair (a[p], b[p]) of
+    element e to acc[flat[e, p, i, k]] (``_Plan.flat``) wherever flat is not ``skip`` (the trash)."""
+    add: object
+    a: np.ndarray
+    b: np.ndarray
+
+
+@dataclass
 class BraceRows:
     """Hessian blocks of elements Q (ne,k) whose slot 0 is a brace point, with the other k − 1
     slots: qq (ne,3,3) = H_00 and qn (ne,3,3(k−1)) = [H_01 … H_0,k−1]. The blocks among the
@@ -706,13 +716,19 @@ class Assembler:
     # -- assembly ---------------------------------------------------------------------------
     def start(self):
         """Accumulators: pair-data segments, brace rows (quantity, brace DoF, 3), the 7 x 7 block."""
-        return {"pairs": [], "rows": np.zeros(self.nq * self.nb * 3) if self.nb else None,
+        return {"pairs": [], "scatter": [], "rows": np.zeros(self.nq * self.nb * 3) if self.nb else None,
                 "brace": np.zeros((self.nb, self.nb))}
 
     def add(self, acc, Q, H, key, frame):
-        """Accumulate element Hessians of elements Q (ne,k): H (ne,3k,3k), Blocks, or BraceRows
-        (slot 0 a brace point; its blocks with the other slots)."""
+        """Accumulate element Hessians of elements Q (ne,k): H (ne,3k,3k), Blocks, Scatter, or
+        BraceRows (slot 0 a brace point; its blocks with the other slots)."""
         ne, k = Q.shape
+        if isinstance(H, Scatter):
+            plan = self.plan(Q, key, (H.a, H.b))
+            if len(plan.bslots):
+                raise RuntimeError("Scatter input is for elements without brace points")
+            acc["scatter"].append((H.add, plan.flat))
+            return
         if isinstance(H, Blocks):
             plan = self.plan(Q, key, (H.a, H.b))
             if len(plan.bslots):
@@ -792,6 +808,8 @@ class Assembler:
         acc0 = np.zeros(self._pair_size)       # lower data of the free-free pairs, bone pair data
         for flat, vals in acc["pairs"]:
             np.add.at(acc0, flat, vals)
+        for add, flat in acc["scatter"]:
+            add(acc0, flat, self.lower.trash)
         Pq = acc0[nl:]
         J, JT = frame.bone_jacobian(Q.bone_delta)
         buf = np.empty(len(self.targets))

@@ -393,3 +393,41 @@ def test_element_hessians_equal_V_Bt_A_B(kind, project):
             B[:, 3 * i:3 * i + 3, 3 * a + i] = G[:, a, :]
     ref = V[:, None, None] * (np.swapaxes(B, 1, 2) @ A @ B)
     assert np.allclose(H, ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max())
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_exact_hessian_scatter_equals_blocks(kind):
+    """The compiled scatter of the exact Hessian adds, entry by entry, the blocks of
+    ``element_hessian_blocks(project=False)``; it skips the trash index, and an inverted element
+    adds nothing. Summed into shared targets it equals np.add.at of those blocks."""
+    rng, X, tets, Dm_inv, V, x = setup_case("cube", kind)
+    m, (a, b) = len(tets), T.UPPER
+    mu, lam = np.full(m, 3.0e3), np.full(m, 4.0e4)
+    G = T.shape_gradients(Dm_inv)
+    swapped = tets.copy()
+    swapped[0] = tets[0, [0, 2, 1, 3]]                               # element 0 inverted (J < 0)
+    kin = T.kinematics(x, swapped, Dm_inv, V)
+    assert not kin[2][0] and kin[2][1:].all()
+    GG = (mu * V)[:, None] * np.einsum("epj,epj->ep", G[:, a], G[:, b])
+    Gt = np.ascontiguousarray(G.transpose(2, 1, 0))
+    Hb = T.element_hessian_blocks(*kin, G, V, mu, lam, project=False)           # (3,3,m,10)
+    ref = np.moveaxis(Hb, (0, 1), (2, 3))                                       # (m,10,3,3)
+    add = T.exact_hessian_scatter(kin, V, mu, lam, GG, Gt)
+    # one slot per entry: the values themselves; the skipped entry stays zero
+    flat = np.arange(ref.size).reshape(ref.shape)
+    skip = int(flat[1, 2, 0, 1])
+    acc = np.zeros(ref.size)
+    add(acc, flat, skip)
+    want = ref.ravel().copy()
+    want[skip] = 0.0
+    assert np.all(acc[flat[0]] == 0.0) and np.abs(want).max() > 0
+    np.testing.assert_allclose(acc, want, rtol=1e-13, atol=1e-13 * np.abs(want).max())
+    # shared targets (every entry of a node pair's block lands in one 3x3 slot), as assembly sums
+    nn = len(X)
+    lo, hi = np.minimum(tets[:, a], tets[:, b]), np.maximum(tets[:, a], tets[:, b])
+    flat = ((lo * nn + hi)[:, :, None, None] * 9 + 3 * np.arange(3)[:, None] + np.arange(3)).astype(np.int64)
+    acc = np.zeros(9 * nn * nn + 1)
+    add(acc, flat, 9 * nn * nn)
+    sums = np.zeros(9 * nn * nn + 1)
+    np.add.at(sums, flat.ravel(), ref.ravel())
+    np.testing.assert_allclose(acc, sums, rtol=1e-12, atol=1e-13 * np.abs(sums).max())

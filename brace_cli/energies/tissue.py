@@ -38,6 +38,7 @@ __all__ = [
     "energy_gradient",
     "element_hessians",
     "element_hessian_blocks",
+    "exact_hessian_scatter",
 ]
 
 #: Value for the HDF5 attribute ``/tissue/material/model``.
@@ -520,6 +521,69 @@ def element_hessian_blocks(F, J, ok, lnJ, FiT, G, volume, mu, lam, project=True,
             H[:, :, e] += np.moveaxis(np.einsum("epi,epk->epik", be[:, a], be[:, b]), (2, 3), (0, 1))
     H[:, :, ~ok] = 0.0
     return H
+
+
+def _scatter_exact(acc, flat, skip, fc, Gt, lv, cv, GG, ok, pa, pb):
+    """acc[flat[e, p, i, k]] += (H_e)_{pa[p] pb[p]}[i, k] of ``element_hessian_blocks``
+    (project=False) for every element e with ok[e], except at ``skip``: one pass over the
+    elements, nothing stored per element (compiled by ``_compiled``)."""
+    u = np.empty((4, 3))
+    for e in range(lv.shape[0]):
+        if not ok[e]:
+            continue
+        for a in range(4):                       # u_a = F⁻ᵀ g_a
+            for i in range(3):
+                u[a, i] = fc[i, 0, e] * Gt[0, a, e] + fc[i, 1, e] * Gt[1, a, e] + fc[i, 2, e] * Gt[2, a, e]
+        lam_v, c_v = lv[e], cv[e]
+        for p in range(pa.shape[0]):
+            a, b = pa[p], pb[p]
+            for i in range(3):
+                for k in range(3):
+                    t = flat[e, p, i, k]
+                    if t == skip:
+                        continue
+                    if a == b:
+                        v = (lam_v - c_v) * u[a, i] * u[a, k]
+                    else:
+                        v = lam_v * u[a, i] * u[b, k] - c_v * u[b, i] * u[a, k]
+                    if i == k:
+                        v += GG[e, p]
+                    acc[t] += v
+
+
+_COMPILED = {}
+
+
+def _compiled(fn):
+    """``numba.njit(cache=True)`` of a module-level loop, on first use: numba (~0.3 s to import)
+    is loaded only by the processes that assemble exact Hessians, and the machine code is cached
+    beside this file (``__pycache__``) for the next process."""
+    if fn.__name__ not in _COMPILED:
+        import numba
+        _COMPILED[fn.__name__] = numba.njit(cache=True, nogil=True)(fn)
+    return _COMPILED[fn.__name__]
+
+
+def exact_hessian_scatter(kin, volume, mu, lam, GG, Gt):
+    """The exact element Hessians of ``element_hessian_blocks`` (project=False: the same
+    formula, H_ab = V (μ (g_a·g_b) I + λ u_a u_bᵀ − c u_b u_aᵀ), pairs ``UPPER``), summed
+    straight into an assembly buffer: ``add(acc, flat, skip)`` does acc[flat[e, p, i, k]] +=
+    (H_e)_{a_p b_p}[i, k] for every element (flat (m,10,3,3) int64), except at index ``skip``.
+
+    One compiled pass instead of numpy's (3,3,m,10) values array and its ``np.add.at``: the
+    values never go through memory, ~3.5x faster for the exact Newton Hessian
+    (docs/solver.md). Elements with J ≤ 0 add nothing. ``kin`` as ``kinematics`` returns it;
+    ``GG`` μ V (g_a·g_b) (m,10); ``Gt`` G as Gt[j, a, e]."""
+    F, J, ok, lnJ, FiT = kin
+    fc = FiT.transpose(1, 2, 0)           # fc[i, j, e]: contiguous from ComponentMajor.kinematics
+    lv, cv = lam * volume, (lam * lnJ - mu) * volume
+    kernel = _compiled(_scatter_exact)
+    pa, pb = (np.asarray(x, np.int64) for x in UPPER)
+    GG = np.ascontiguousarray(GG, float)
+
+    def add(acc, flat, skip):
+        kernel(acc, flat, int(skip), fc, Gt, lv, cv, GG, ok, pa, pb)
+    return add
 
 
 def element_hessians(F, J, ok, lnJ, FiT, G, volume, mu, lam, project=True):
