@@ -341,15 +341,16 @@ class ContactTerm:
         assignment, even if `reassign` ran since): nothing is located or re-evaluated. Slots
         1..4 are the nodes of the assigned tets, in tet order, so the assembler reuses the
         tissue term's scatter plan for them. Exact: as blocks (the node pairs, and the brace
-        point's rows); to be projected (System.hessian, per element): the full 15 x 15."""
+        point's rows; the node pairs summed by a compiled loop); to be projected
+        (System.hessian, per element): the full 15 x 15."""
         Qe = ev.info["Qe"]
         if len(Qe) == 0:
             return []
         if project:
             return [(Qe, self.element_hessians(ev)[1], ("tets", ev.info["tet"]))]
-        Hn, Hqq, Hqn = contact_energy.contact_hessian_blocks(ev.info["result"])
-        return [(Qe[:, 1:], Blocks(Hn, *UPPER, component_major=True), ("tets", ev.info["tet"])),
-                (Qe, BraceRows(Hqq, Hqn), None)]
+        r = ev.info["result"]
+        return [(Qe[:, 1:], Scatter(contact_energy.contact_node_pair_scatter(r), *UPPER), ("tets", ev.info["tet"])),
+                (Qe, BraceRows(*contact_energy.contact_brace_blocks(r)), None)]
 
     def element_hessians(self, ev):
         """(Qe (na,5), exact element Hessians (na,15,15)) of evaluation `ev` (for the design

@@ -352,3 +352,40 @@ def test_smoothed_penalty_is_c2_and_consistent():
     assert abs(z[0][0]) < 1e-30 and abs(z[1][0]) < 1e-20 and abs(z[2][0]) < 1e-8
     quad = penalty(phi, 0.0)
     assert np.allclose(quad[0], 0.5 * phi ** 2)
+
+
+@pytest.mark.parametrize("smoothing", [0.0, 0.003])
+def test_compiled_node_pair_scatter_and_brace_blocks_equal_dense(sphere, smoothing):
+    """The exact Hessian as the assembler takes it: the compiled node-pair scatter adds, entry
+    by entry, the node blocks of the dense 15×15 element Hessians (skipping the trash index),
+    and ``contact_brace_blocks`` are their brace-point rows."""
+    from brace_cli.energies.contact import contact_brace_blocks, contact_node_pair_scatter
+    from brace_cli.energies.tissue import UPPER
+    _, nodes, tets, phi = sphere
+    rng = np.random.default_rng(5)
+    dirs = rng.standard_normal((300, 3))
+    q = rng.uniform(0.85, 0.99, (300, 1)) * RADIUS * dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+    x = _bend(nodes)
+    ti, _ = TetLocator(tets).locate(x, q)
+    out = contact_terms(q, rng.uniform(1e-4, 1e-3, 300), x, tets, phi, ti, 1e5, hessian=True, smoothing=smoothing)
+    na = len(out["active"])
+    assert na > 100
+    H = out["H"].reshape(na, 5, 3, 5, 3)
+    a, b = UPPER
+    want = np.moveaxis(H[:, a + 1, :, b + 1, :], 0, 1)                     # (na,10,3,3) node pairs
+    flat = np.arange(want.size).reshape(want.shape)
+    skip = int(flat[3, 4, 1, 2])
+    acc = np.zeros(want.size)
+    add = contact_node_pair_scatter(out)
+    with pytest.raises(ValueError, match="flat"):
+        add(acc, flat[1:], skip)                 # a wrong shape is refused (the loop has no bounds checks)
+    with pytest.raises(IndexError, match="outside"):
+        add(acc, flat + 1, skip)                 # and so is a target past the buffer
+    acc[:] = 0.0
+    add(acc, flat, skip)
+    want = want.ravel().copy()
+    want[skip] = 0.0
+    np.testing.assert_allclose(acc, want, rtol=1e-13, atol=1e-13 * np.abs(want).max())
+    Hqq, Hqn = contact_brace_blocks(out)
+    np.testing.assert_array_equal(Hqq, H[:, 0, :, 0, :])
+    np.testing.assert_array_equal(Hqn, H[:, 0, :, 1:, :].reshape(na, 3, 12))

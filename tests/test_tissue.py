@@ -417,6 +417,11 @@ def test_exact_hessian_scatter_equals_blocks(kind):
     flat = np.arange(ref.size).reshape(ref.shape)
     skip = int(flat[1, 2, 0, 1])
     acc = np.zeros(ref.size)
+    with pytest.raises(IndexError, match="outside"):
+        add(acc, flat + 1, skip)                 # a target past the buffer (no bounds checks otherwise)
+    with pytest.raises(ValueError, match="flat"):
+        add(acc, flat[:, :9], skip)
+    acc[:] = 0.0
     add(acc, flat, skip)
     want = ref.ravel().copy()
     want[skip] = 0.0

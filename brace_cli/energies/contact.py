@@ -45,6 +45,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..compiled import check_targets as _check_targets, jit
 from ..rigid import cross
 from .tissue import UPPER
 
@@ -55,6 +56,8 @@ __all__ = [
     "contact_terms",
     "contact_hessian",
     "contact_hessian_blocks",
+    "contact_brace_blocks",
+    "contact_node_pair_scatter",
     "barycentric_gradients",
 ]
 
@@ -465,7 +468,6 @@ def contact_hessian_blocks(r):
     Computed component-major (element index last), where numpy's loops are long.
     """
     s, g, G, J, kw, dpsi, d2psi = r["hessian_data"]
-    na = len(kw)
     b = -s[:, 1:].T                                                      # (4,na)
     al, be = kw * d2psi, kw * dpsi
     ia, ib = UPPER
@@ -476,9 +478,56 @@ def contact_hessian_blocks(r):
     Hn = (al * b[ia] * b[ib])[:, None, None] * gg                        # (10,3,3,na)
     Hn += (be * b[ib])[:, None, None] * gG[ia]
     Hn += (be * b[ia])[:, None, None] * Gg[ib]
+    return (Hn.transpose(1, 2, 3, 0),) + contact_brace_blocks(r)
+
+
+def contact_brace_blocks(r):
+    """(Hqq (na,3,3), Hqn (na,3,12)) of ``contact_hessian_blocks``: the brace point's blocks."""
+    s, g, G, J, kw, dpsi, d2psi = r["hessian_data"]
+    na = len(kw)
+    b = -s[:, 1:].T                                                      # (4,na)
+    al, be = kw * d2psi, kw * dpsi
+    gc, Gc = np.ascontiguousarray(g.T), np.ascontiguousarray(G.transpose(1, 2, 0))  # (3,na), (4,3,na)
+    gg = gc[:, None] * gc[None, :]                                       # g gᵀ (3,3,na)
+    Gg = Gc[:, :, None] * gc[None, None, :]                              # ∇b_a gᵀ (4,3,3,na)
     Hqn = -(al * b)[:, None, None] * gg - be * Gg                        # (4,3,3,na)
-    return (Hn.transpose(1, 2, 3, 0), np.ascontiguousarray((al * gg).transpose(2, 0, 1)),
+    return (np.ascontiguousarray((al * gg).transpose(2, 0, 1)),
             np.ascontiguousarray(Hqn.transpose(3, 1, 0, 2)).reshape(na, 3, 12))
+
+
+def _scatter_node_pairs(acc, flat, skip, b, g, G, al, be, pa, pb):
+    """acc[flat[e, p, i, k]] += (Hn)_e,p[i, k] of ``contact_hessian_blocks`` for every active
+    point e, except at ``skip`` (compiled: ``compiled.jit``); b (na,4), g (na,3), G (na,4,3)."""
+    n = acc.shape[0]
+    for e in range(al.shape[0]):
+        for p in range(pa.shape[0]):
+            a, c = pa[p], pb[p]
+            s0 = al[e] * b[e, a] * b[e, c]
+            sa, sc = be[e] * b[e, a], be[e] * b[e, c]
+            for i in range(3):
+                for k in range(3):
+                    t = flat[e, p, i, k]
+                    if t == skip:
+                        continue
+                    if t < 0 or t >= n:
+                        raise IndexError("scatter target outside the buffer (assembly bug)")
+                    acc[t] += s0 * (g[e, i] * g[e, k]) + sc * (g[e, i] * G[e, a, k]) + sa * (G[e, c, i] * g[e, k])
+
+
+def contact_node_pair_scatter(r):
+    """The node-pair blocks Hn of ``contact_hessian_blocks`` summed straight into an assembly
+    buffer: ``add(acc, flat, skip)`` (flat (na,10,3,3): the tissue plan of the points' tets, as
+    ``tissue.exact_hessian_scatter``), one compiled pass, no values array."""
+    s, g, G, J, kw, dpsi, d2psi = r["hessian_data"]
+    b = np.ascontiguousarray(-s[:, 1:])
+    al, be = kw * d2psi, kw * dpsi
+    pa, pb = (np.asarray(x, np.int64) for x in UPPER)
+    kernel = jit(_scatter_node_pairs)
+
+    def add(acc, flat, skip):
+        _check_targets(acc, flat, (len(al), len(pa), 3, 3))
+        kernel(acc, flat, int(skip), b, np.ascontiguousarray(g), np.ascontiguousarray(G), al, be, pa, pb)
+    return add
 
 
 def contact_hessian(r):

@@ -19,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import sparse
 
+from ..compiled import check_targets, jit
 from ..rigid import cross
 
 __all__ = [
@@ -526,8 +527,9 @@ def element_hessian_blocks(F, J, ok, lnJ, FiT, G, volume, mu, lam, project=True,
 def _scatter_exact(acc, flat, skip, fc, Gt, lv, cv, GG, ok, pa, pb):
     """acc[flat[e, p, i, k]] += (H_e)_{pa[p] pb[p]}[i, k] of ``element_hessian_blocks``
     (project=False) for every element e with ok[e], except at ``skip``: one pass over the
-    elements, nothing stored per element (compiled by ``_compiled``)."""
+    elements, nothing stored per element (compiled: ``compiled.jit``)."""
     u = np.empty((4, 3))
+    n = acc.shape[0]
     for e in range(lv.shape[0]):
         if not ok[e]:
             continue
@@ -542,6 +544,8 @@ def _scatter_exact(acc, flat, skip, fc, Gt, lv, cv, GG, ok, pa, pb):
                     t = flat[e, p, i, k]
                     if t == skip:
                         continue
+                    if t < 0 or t >= n:
+                        raise IndexError("scatter target outside the buffer (assembly bug)")
                     if a == b:
                         v = (lam_v - c_v) * u[a, i] * u[a, k]
                     else:
@@ -549,19 +553,6 @@ def _scatter_exact(acc, flat, skip, fc, Gt, lv, cv, GG, ok, pa, pb):
                     if i == k:
                         v += GG[e, p]
                     acc[t] += v
-
-
-_COMPILED = {}
-
-
-def _compiled(fn):
-    """``numba.njit(cache=True)`` of a module-level loop, on first use: numba (~0.3 s to import)
-    is loaded only by the processes that assemble exact Hessians, and the machine code is cached
-    beside this file (``__pycache__``) for the next process."""
-    if fn.__name__ not in _COMPILED:
-        import numba
-        _COMPILED[fn.__name__] = numba.njit(cache=True, nogil=True)(fn)
-    return _COMPILED[fn.__name__]
 
 
 def exact_hessian_scatter(kin, volume, mu, lam, GG, Gt):
@@ -577,11 +568,12 @@ def exact_hessian_scatter(kin, volume, mu, lam, GG, Gt):
     F, J, ok, lnJ, FiT = kin
     fc = FiT.transpose(1, 2, 0)           # fc[i, j, e]: contiguous from ComponentMajor.kinematics
     lv, cv = lam * volume, (lam * lnJ - mu) * volume
-    kernel = _compiled(_scatter_exact)
+    kernel = jit(_scatter_exact)
     pa, pb = (np.asarray(x, np.int64) for x in UPPER)
     GG = np.ascontiguousarray(GG, float)
 
     def add(acc, flat, skip):
+        check_targets(acc, flat, (len(lv), len(pa), 3, 3))
         kernel(acc, flat, int(skip), fc, Gt, lv, cv, GG, ok, pa, pb)
     return add
 
