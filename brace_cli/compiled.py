@@ -1,10 +1,11 @@
 """The few loops that numpy cannot write without a values array per element, compiled with numba.
 
 Each is a plain module-level function, also callable uncompiled, next to the numpy code that
-computes the same values (tests compare the two); ``jit`` compiles it on first use, so numba
-(~0.3 s to import) is loaded only by the processes that assemble exact Hessians, and caches the
-machine code beside the module (``__pycache__``) for the next process. Why a compiled loop at
-all: docs/solver.md ("Compiled loops").
+computes the same values (tests compare the two). ``jit`` compiles it for one explicit signature
+(C-contiguous arrays: the callers make them so) when a term that uses it is built, so numba
+(~0.3 s to import) is loaded only by the processes that build a System, never inside a timed
+solve, and the machine code is cached beside the module (``__pycache__``) for the next process.
+Why a compiled loop at all: docs/solver.md ("Compiled loops").
 """
 
 import numpy as np
@@ -12,18 +13,21 @@ import numpy as np
 _COMPILED = {}
 
 
-def jit(fn):
-    """``numba.njit(cache=True, nogil=True)`` of ``fn``, compiled on the first call of this."""
+def jit(fn, signature):
+    """``numba.njit(signature, cache=True, nogil=True)`` of ``fn``: compiled (or loaded from the
+    cache) on the first call of this, for exactly that signature."""
     key = (fn.__module__, fn.__qualname__)
     if key not in _COMPILED:
         import numba
-        _COMPILED[key] = numba.njit(cache=True, nogil=True)(fn)
+        _COMPILED[key] = numba.njit(signature, cache=True, nogil=True)(fn)
     return _COMPILED[key]
 
 
 def check_targets(acc, flat, shape):
-    """The compiled loops index without bounds checks: refuse a target array of the wrong shape
-    or type before one runs (each loop checks every target against the buffer's length)."""
-    if flat.shape != shape or flat.dtype != np.int64 or acc.dtype != np.float64 or acc.ndim != 1:
-        raise ValueError(f"scatter targets: expected flat int64 {shape} into a 1-D float64 buffer, "
+    """``flat`` as the compiled loops take it (C-contiguous int64, no copy if it is already), after
+    refusing targets of the wrong shape or a buffer ``acc`` that is not a contiguous 1-D float64
+    array (the loops index without bounds checks; each checks every target against len(acc))."""
+    if flat.shape != shape or acc.dtype != np.float64 or acc.ndim != 1 or not acc.flags.c_contiguous:
+        raise ValueError(f"scatter targets: expected flat {shape} into a contiguous 1-D float64 buffer, "
                          f"got {flat.dtype} {flat.shape} into {acc.dtype} {acc.shape}")
+    return np.ascontiguousarray(flat, np.int64)

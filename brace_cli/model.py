@@ -15,6 +15,7 @@ from .energies.regularization import regularization_terms
 from .energies.strap import strap_terms
 from .energies.tissue import (UPPER, ComponentMajor, element_hessian_blocks, exact_hessian_scatter,
                                shape_gradients, tet_reference)
+from .energies.tissue import compiled_kernels as tissue_kernels
 from .system import Blocks, BraceRows, Layout, Quantities, Scatter, State, System, TermEval
 
 
@@ -40,6 +41,7 @@ class TissueTerm:
 
     def prepare(self, assembler):
         assembler.plan(self.Qe, "tissue", UPPER, component_major=True)
+        tissue_kernels()  # compiled (or loaded) now, not inside the first solve
 
     def evaluate(self, Y, state, gradient, hessian, project, prev=None):
         x = Y[self.q]
@@ -275,6 +277,9 @@ class ContactTerm:
 
     def static_elements(self):
         return []  # dynamic; the pattern covers it (dense brace rows + the tets' own blocks)
+
+    def prepare(self, assembler):
+        contact_energy.compiled_kernels()  # compiled (or loaded) now, not inside the first solve
 
     def visited(self, keys=None):
         """`keys` (sorted codes point·(n_tets+1) + tet+1) with the current assignments added."""

@@ -58,6 +58,7 @@ __all__ = [
     "contact_hessian_blocks",
     "contact_brace_blocks",
     "contact_node_pair_scatter",
+    "compiled_kernels",
     "barycentric_gradients",
 ]
 
@@ -514,19 +515,26 @@ def _scatter_node_pairs(acc, flat, skip, b, g, G, al, be, pa, pb):
                     acc[t] += s0 * (g[e, i] * g[e, k]) + sc * (g[e, i] * G[e, a, k]) + sa * (G[e, c, i] * g[e, k])
 
 
+def compiled_kernels():
+    """The compiled loops of this module (built once per process: ``compiled.jit``)."""
+    return {"node_pairs": jit(_scatter_node_pairs, "void(float64[::1], int64[:, :, :, ::1], int64, float64[:, ::1], "
+                              "float64[:, ::1], float64[:, :, ::1], float64[::1], float64[::1], int64[::1], int64[::1])")}
+
+
 def contact_node_pair_scatter(r):
     """The node-pair blocks Hn of ``contact_hessian_blocks`` summed straight into an assembly
     buffer: ``add(acc, flat, skip)`` (flat (na,10,3,3): the tissue plan of the points' tets, as
     ``tissue.exact_hessian_scatter``), one compiled pass, no values array."""
     s, g, G, J, kw, dpsi, d2psi = r["hessian_data"]
-    b = np.ascontiguousarray(-s[:, 1:])
-    al, be = kw * d2psi, kw * dpsi
-    pa, pb = (np.asarray(x, np.int64) for x in UPPER)
-    kernel = jit(_scatter_node_pairs)
+    c = np.ascontiguousarray
+    b, g, G = c(-s[:, 1:], float), c(g, float), c(G, float)
+    al, be = c(kw * d2psi, float), c(kw * dpsi, float)
+    pa, pb = (c(x, np.int64) for x in UPPER)
+    kernel = compiled_kernels()["node_pairs"]
 
     def add(acc, flat, skip):
-        _check_targets(acc, flat, (len(al), len(pa), 3, 3))
-        kernel(acc, flat, int(skip), b, np.ascontiguousarray(g), np.ascontiguousarray(G), al, be, pa, pb)
+        flat = _check_targets(acc, flat, (len(al), len(pa), 3, 3))
+        kernel(acc, flat, int(skip), b, g, G, al, be, pa, pb)
     return add
 
 

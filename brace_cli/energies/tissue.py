@@ -40,6 +40,7 @@ __all__ = [
     "element_hessians",
     "element_hessian_blocks",
     "exact_hessian_scatter",
+    "compiled_kernels",
 ]
 
 #: Value for the HDF5 attribute ``/tissue/material/model``.
@@ -555,6 +556,13 @@ def _scatter_exact(acc, flat, skip, fc, Gt, lv, cv, GG, ok, pa, pb):
                     acc[t] += v
 
 
+def compiled_kernels():
+    """The compiled loops of this module (built once per process: ``compiled.jit``)."""
+    return {"exact": jit(_scatter_exact, "void(float64[::1], int64[:, :, :, ::1], int64, float64[:, :, ::1], "
+                         "float64[:, :, ::1], float64[::1], float64[::1], float64[:, ::1], boolean[::1], "
+                         "int64[::1], int64[::1])")}
+
+
 def exact_hessian_scatter(kin, volume, mu, lam, GG, Gt):
     """The exact element Hessians of ``element_hessian_blocks`` (project=False: the same
     formula, H_ab = V (μ (g_a·g_b) I + λ u_a u_bᵀ − c u_b u_aᵀ), pairs ``UPPER``), summed
@@ -566,14 +574,15 @@ def exact_hessian_scatter(kin, volume, mu, lam, GG, Gt):
     (docs/solver.md). Elements with J ≤ 0 add nothing. ``kin`` as ``kinematics`` returns it;
     ``GG`` μ V (g_a·g_b) (m,10); ``Gt`` G as Gt[j, a, e]."""
     F, J, ok, lnJ, FiT = kin
-    fc = FiT.transpose(1, 2, 0)           # fc[i, j, e]: contiguous from ComponentMajor.kinematics
-    lv, cv = lam * volume, (lam * lnJ - mu) * volume
-    kernel = jit(_scatter_exact)
-    pa, pb = (np.asarray(x, np.int64) for x in UPPER)
-    GG = np.ascontiguousarray(GG, float)
+    c = np.ascontiguousarray
+    fc = c(FiT.transpose(1, 2, 0))        # fc[i, j, e]: no copy from ComponentMajor.kinematics
+    lv, cv = c(lam * volume, float), c((lam * lnJ - mu) * volume, float)
+    kernel = compiled_kernels()["exact"]
+    pa, pb = (c(x, np.int64) for x in UPPER)
+    GG, Gt, ok = c(GG, float), c(Gt, float), c(ok, bool)
 
     def add(acc, flat, skip):
-        check_targets(acc, flat, (len(lv), len(pa), 3, 3))
+        flat = check_targets(acc, flat, (len(lv), len(pa), 3, 3))
         kernel(acc, flat, int(skip), fc, Gt, lv, cv, GG, ok, pa, pb)
     return add
 
