@@ -217,7 +217,7 @@ def term_costs(sysm, state, model):
         g, h = [], []
         for _ in range(7):
             with Clock() as a:
-                tev = term.evaluate(fr.Y, state, gradient=True, hessian=False, project=False)
+                tev = term.evaluate(fr.Y, state, gradient=True)
             with Clock() as b:
                 term.hessian(tev, fr.Y, state, False)
             g.append(a.cpu), h.append(b.cpu)

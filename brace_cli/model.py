@@ -2,9 +2,9 @@
 
 Terms are thin adapters from the energy units in `energies/` (point-space value, gradient,
 element Hessians) to the quantities of `system.Quantities`. Each term has
-`evaluate(Y, state, gradient, hessian, project)` and `hessian(ev, Y, state, project)`; the
-latter builds the element Hessians later from an evaluation (Newton needs the residual before
-it knows whether to project), reusing what the evaluation computed.
+`evaluate(Y, state, gradient)` (energy, and the gradient if asked) and
+`hessian(ev, Y, state, project)`, which builds the element Hessians later from an evaluation
+(Newton needs the residual before it knows whether to project), reusing what it computed.
 """
 import numpy as np
 
@@ -43,7 +43,7 @@ class TissueTerm:
         assembler.plan(self.Qe, "tissue", UPPER, component_major=True)
         tissue_kernels()  # compiled (or loaded) now, not inside the first solve
 
-    def evaluate(self, Y, state, gradient, hessian, project, prev=None):
+    def evaluate(self, Y, state, gradient, prev=None):
         x = Y[self.q]
         cm = self.cm  # component-major kinematics (energies/tissue.ComponentMajor)
         FJ = prev.info.get("FJ") if prev is not None else None
@@ -51,16 +51,13 @@ class TissueTerm:
         if FJ is None:
             FJ = cm.deformation(x)
             E = cm.energy(FJ, self.mu_e, self.lam_e, self.volume)
-        if not (gradient or hessian):  # line-search trials: the energy only (F, J kept for later)
+        if not gradient:  # line-search trials: the energy only (F, J kept for later)
             return TermEval(E, info={"FJ": FJ, "E": E})
         if not np.isfinite(E):
             return TermEval(np.inf)
         kin = cm.kinematics(FJ)
         g = cm.gradient(kin, self.mu_e, self.lam_e)
-        ev = TermEval(E, self.q, g, info={"projected": True, "unique_index": True, "kin": kin})
-        if hessian:
-            ev.hess = self.hessian(ev, Y, state, project)
-        return ev
+        return TermEval(E, self.q, g, info={"projected": True, "unique_index": True, "kin": kin})
 
     def hessian(self, ev, Y, state, project):
         if not project:  # the exact Hessian: summed into the assembly by a compiled loop
@@ -91,18 +88,15 @@ class JointTerm:
     def static_elements(self):
         return [self.Qe]
 
-    def evaluate(self, Y, state, gradient, hessian, project, prev=None):
+    def evaluate(self, Y, state, gradient, prev=None):
         """`prev`: this term's evaluation (with its gradient) of the same quantity values Y."""
         if len(self.Qe) == 0:
             return TermEval(0.0)
-        if prev is not None and not hessian and prev.info.get("Y") is Y:
+        if prev is not None and prev.info.get("Y") is Y:
             return prev
         y = Y[self.Qe]
         E, g, parts = joint_gradient(y[:, 0], y[:, 1], y[:, 2:5], y[:, 5:8], self.kt, self.kr)
-        ev = TermEval(float(E.sum()), self.Qe.ravel(), g.reshape(-1, 3), info={"Y": Y, "parts": parts})
-        if hessian:
-            ev.hess = self.hessian(ev, Y, state, project)
-        return ev
+        return TermEval(float(E.sum()), self.Qe.ravel(), g.reshape(-1, 3), info={"Y": Y, "parts": parts})
 
     def hessian(self, ev, Y, state, project):
         """From the evaluation's own angles and their derivatives (nothing recomputed)."""
@@ -126,16 +120,15 @@ class LoadTerm:
     def static_elements(self):
         return [self.qp[:, None], self.qu]
 
-    def evaluate(self, Y, state, gradient, hessian, project):
-        Ef, gf, Hf = applied_force_terms(Y[self.qp], self.F)
-        Em, gm, Hm = applied_moment_terms(Y[self.qu], self.M)
+    def evaluate(self, Y, state, gradient):
+        Ef, gf, _ = applied_force_terms(Y[self.qp], self.F)
+        Em, gm, _ = applied_moment_terms(Y[self.qu], self.M)
         idx = np.concatenate([self.qp, self.qu.ravel()])
         g = np.concatenate([gf.reshape(-1, 3), gm.reshape(-1, 3)])
-        hess = [(self.qu, Hm, "loads_m")] if hessian else []
-        return TermEval(float(np.sum(Ef) + np.sum(Em)), idx, g, hess)
+        return TermEval(float(np.sum(Ef) + np.sum(Em)), idx, g)
 
     def hessian(self, ev, Y, state, project):
-        return self.evaluate(Y, state, True, True, project).hess
+        return [(self.qu, applied_moment_terms(Y[self.qu], self.M)[2], "loads_m")]  # forces: linear
 
 
 class BraceMap:
@@ -319,27 +312,21 @@ class ContactTerm:
         a[idx] = t_new
         return changed
 
-    def evaluate(self, Y, state, gradient, hessian, project, prev=None):
+    def evaluate(self, Y, state, gradient, prev=None):
         """`prev`: this term's evaluation of the same state (an energy-only line-search trial,
         which computes the gradient too: it is cheap beside locating nothing); reused as is
         when it was made from the same quantity values Y and the same assignment (checked,
         since `reassign` may run between the two evaluations)."""
         if prev is not None and prev.info.get("Y") is Y and np.array_equal(prev.info["assign"], self.assign):
-            if hessian:
-                prev.hess = self.hessian(prev, Y, state, project)
             return prev
         xn, X = Y[self.node_q], Y[self.bq]
         assign = self.assign.copy()
         r = contact_energy.contact_terms(X, self.w, xn, self.tets, self.phi, assign, self.k,
-                                         hessian=hessian, smoothing=self.smoothing)
+                                         smoothing=self.smoothing)
         act = r["active"]
         Qe = np.concatenate([self.bq[act][:, None], self.node_q[r["tets"]]], axis=1)
-        ev = TermEval(float(r["energy"]), Qe.ravel(), r["grad"].reshape(-1, 3),
-                      info={"Qe": Qe, "result": r,
-                            "tet": assign[act], "Y": Y, "assign": assign})
-        if hessian:
-            ev.hess = self.hessian(ev, Y, state, project)
-        return ev
+        return TermEval(float(r["energy"]), Qe.ravel(), r["grad"].reshape(-1, 3),
+                        info={"Qe": Qe, "result": r, "tet": assign[act], "Y": Y, "assign": assign})
 
     def hessian(self, ev, Y, state, project):
         """Element Hessians from the evaluation's own active points, tets and barycentrics (its
@@ -377,11 +364,9 @@ class StrapTerm:
     def static_elements(self):
         return [self.Qe]
 
-    def evaluate(self, Y, state, gradient, hessian, project):
+    def evaluate(self, Y, state, gradient):
         E, g, H = strap_terms(Y[self.Qe[:, 0]], Y[self.Qe[:, 1]], self.k)
-        return TermEval(float(np.sum(E)), self.Qe.ravel(), g.reshape(-1, 3),
-                        [(self.Qe, H, "strap")] if hessian else [],
-                        info={"Qe": self.Qe, "H_e": H})
+        return TermEval(float(np.sum(E)), self.Qe.ravel(), g.reshape(-1, 3), info={"Qe": self.Qe, "H_e": H})
 
     def hessian(self, ev, Y, state, project):
         return [(self.Qe, ev.info["H_e"], "strap")]
@@ -400,10 +385,10 @@ class RegTerm:
     def static_elements(self):
         return []
 
-    def evaluate(self, Y, state, gradient, hessian, project):
-        E, g, H = regularization_terms(state.q, self.k)
+    def evaluate(self, Y, state, gradient):
+        E, g, _ = regularization_terms(state.q, self.k)
         ev = TermEval(float(E))
-        ev.dof = (np.arange(7), g, H if hessian else None)
+        ev.dof = (np.arange(7), g, None)
         return ev
 
     def hessian(self, ev, Y, state, project):

@@ -69,7 +69,7 @@ class Layout:
         self.node_dof[self.node_free] = start + 3 * np.arange(self.node_free.sum())
         self.n = start + 3 * int(self.node_free.sum())
         self._free_bones, self._free_nodes = np.flatnonzero(self.bone_free), np.flatnonzero(self.node_free)
-        self._n_free_bones = len(self._free_bones)
+        self.n_free_bones = len(self._free_bones)
 
     def groups(self):
         """First DoF of each DoF group (the brace, each free bone, each free node), ascending."""
@@ -79,7 +79,7 @@ class Layout:
     def apply(self, state, dx, node_bone, node_local):
         """State after the step dx (incremental chart for bone rotations)."""
         s = state.copy()
-        nb, start = self.n_brace, self.n_brace + 6 * self._n_free_bones
+        nb, start = self.n_brace, self.n_brace + 6 * self.n_free_bones
         if nb:
             s.q = s.q + dx[:nb]
         if start > nb:  # the bone DoFs are one block, 6 per free bone in bone order
@@ -105,19 +105,21 @@ class Frame:
     """Quantity values at one state, and what their (never formed) Jacobians need.
 
     Y (n,3) values; w (nb,3) world offsets R r of the bone-carried quantities (Quantities.idx_bone
-    order); brace: the brace map evaluated at q (model.BraceFrame) or None.
+    order) and delta (nb,) their `bone_delta` (1 points, 0 directions); brace: the brace map
+    evaluated at q (model.BraceFrame) or None.
     """
     Y: np.ndarray
     w: np.ndarray
+    delta: np.ndarray
     brace: object = None
     _jac: np.ndarray = None
 
-    def bone_jacobian(self, delta):
-        """(J, Jᵀ), J = [δ I, −[w]×] (nb,3,6), of the bone-carried quantities, δ their
-        `bone_delta` (cached; both contiguous, for the batched products of every bone block)."""
+    def bone_jacobian(self):
+        """(J, Jᵀ), J = [δ I, −[w]×] (nb,3,6), of the bone-carried quantities (cached; both
+        contiguous, for the batched products of every bone block)."""
         if self._jac is None:
             J = np.zeros((len(self.w), 3, 6))
-            J[:, [0, 1, 2], [0, 1, 2]] = np.asarray(delta, float)[:, None]
+            J[:, [0, 1, 2], [0, 1, 2]] = self.delta[:, None]
             J[:, :, 3:] = -skew(self.w)
             self._jac = J, np.ascontiguousarray(np.swapaxes(J, 1, 2))
         return self._jac
@@ -211,7 +213,7 @@ class Quantities:
         if len(self.idx_brace):
             brace = self.brace.frame(state.q)
             Y[self.idx_brace] = brace.X
-        return Frame(Y, w, brace)
+        return Frame(Y, w, self.bone_delta, brace)
 
     def values(self, state):
         return self.update(state).Y
@@ -811,7 +813,7 @@ class Assembler:
         for add, flat in acc["scatter"]:
             add(acc0, flat, self.lower.trash)
         Pq = acc0[nl:]
-        J, JT = frame.bone_jacobian(Q.bone_delta)
+        J, JT = frame.bone_jacobian()
         buf = np.empty(len(self.targets))
         # every segment is written in place into the values array, in `targets` order
         for sa, sb, r, c, m, poff, off in self._bone_plan:
@@ -880,9 +882,9 @@ class System:
         total = 0.0
         for term in self.terms:
             if prev is not None and getattr(term, "reuses", False):
-                ev = term.evaluate(fr.Y, state, gradient or hessian, False, project, prev=prev["evals"][term.name])
+                ev = term.evaluate(fr.Y, state, gradient or hessian, prev=prev["evals"][term.name])
             else:
-                ev = term.evaluate(fr.Y, state, gradient=gradient or hessian, hessian=False, project=project)
+                ev = term.evaluate(fr.Y, state, gradient or hessian)
             evals[term.name] = ev
             total += ev.energy
         out = {"energy": total, "terms": {k: v.energy for k, v in evals.items()}, "Y": fr.Y,
@@ -929,7 +931,7 @@ class System:
                 A.add_dof(acc, tev.dof[0], project_psd(tev.dof[2]) if project else np.asarray(tev.dof[2]))
         # geometric terms: bones (θθ block) and the brace (7x7)
         i = self.Q.idx_bone
-        nfb = int(self.layout.bone_free.sum())
+        nfb = self.layout.n_free_bones
         Gb = np.zeros((nfb, 3, 3))
         if len(i):
             Gb = _sum_rows(self.Q.bone_slot, geometric_block(fr.w, gy[i]), nfb)
@@ -955,7 +957,7 @@ class System:
             ft = np.empty((len(i), 6))                                  # (nb,6): force, torque w × g
             np.multiply(Q.bone_delta[:, None], g, out=ft[:, :3])
             cross(fr.w, g, out=ft[:, 3:])
-            nfb, nb = int(self.layout.bone_free.sum()), self.layout.n_brace
+            nfb, nb = self.layout.n_free_bones, self.layout.n_brace
             gx[nb:nb + 6 * nfb] += _sum_rows(Q.bone_slot, ft, nfb).ravel()   # the bones' DoFs, in order
         if fr.brace is not None:
             gx[:self.layout.n_brace] += fr.brace.grad(gy[Q.idx_brace])

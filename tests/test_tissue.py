@@ -436,3 +436,33 @@ def test_exact_hessian_scatter_equals_blocks(kind):
     sums = np.zeros(9 * nn * nn + 1)
     np.add.at(sums, flat.ravel(), ref.ravel())
     np.testing.assert_allclose(acc, sums, rtol=1e-12, atol=1e-13 * np.abs(sums).max())
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_component_major_path_equals_slot_major(kind):
+    """The production kinematics (ComponentMajor: deformation, energy, kinematics, gradient)
+    give the values of the slot-major reference path (``neohookean``) to round-off, and the
+    same +inf energy with a finite gradient when an element is inverted."""
+    rng, X, tets, Dm_inv, V, x = setup_case("cube", kind)
+    m = len(tets)
+    mu, lam = np.full(m, 3.0e3), np.full(m, 4.0e4)
+    G = T.shape_gradients(Dm_inv)
+    cm = T.ComponentMajor(tets, Dm_inv, V, G, len(X))
+    for inverted in (False, True):
+        t = tets.copy()
+        if inverted:
+            t[0] = tets[0, [0, 2, 1, 3]]
+            cm = T.ComponentMajor(t, Dm_inv, V, G, len(X))
+        E_ref, g_ref, _ = T.neohookean(x, t, Dm_inv, V, mu, lam)
+        FJ = cm.deformation(x)
+        E = cm.energy(FJ, mu, lam, V)
+        kin = cm.kinematics(FJ)
+        ref = T.kinematics(x, t, Dm_inv, V)
+        for a, b in zip(kin, ref):
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12 * max(np.abs(b).max(), 1.0))
+        g = cm.gradient(kin, mu, lam)
+        np.testing.assert_allclose(g, g_ref, rtol=1e-12, atol=1e-12 * np.abs(g_ref).max())
+        if inverted:
+            assert E == np.inf and E_ref == np.inf and np.isfinite(g).all()
+        else:
+            assert E == pytest.approx(E_ref, rel=1e-13) and E > 0

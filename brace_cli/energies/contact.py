@@ -447,7 +447,7 @@ def contact_terms(q, weights, x_nodes, tets, phi, tet_index, k_c, hessian=False,
     J = s[:, :, None] * g[:, None, :]                               # ∂φ/∂z  (na,5,3)
     out["grad"] = (kw * dpsi)[:, None, None] * J
     # what the element Hessians need, kept so that `contact_hessian` does not recompute it
-    out["hessian_data"] = (s, g, G, J, kw, dpsi, d2psi)
+    out["hessian_data"] = (s, g, G, kw, dpsi, d2psi)
     if hessian:
         out["H"] = contact_hessian(out)
     return out
@@ -468,7 +468,7 @@ def contact_hessian_blocks(r):
 
     Computed component-major (element index last), where numpy's loops are long.
     """
-    s, g, G, J, kw, dpsi, d2psi = r["hessian_data"]
+    s, g, G, kw, dpsi, d2psi = r["hessian_data"]
     b = -s[:, 1:].T                                                      # (4,na)
     al, be = kw * d2psi, kw * dpsi
     ia, ib = UPPER
@@ -484,7 +484,7 @@ def contact_hessian_blocks(r):
 
 def contact_brace_blocks(r):
     """(Hqq (na,3,3), Hqn (na,3,12)) of ``contact_hessian_blocks``: the brace point's blocks."""
-    s, g, G, J, kw, dpsi, d2psi = r["hessian_data"]
+    s, g, G, kw, dpsi, d2psi = r["hessian_data"]
     na = len(kw)
     b = -s[:, 1:].T                                                      # (4,na)
     al, be = kw * d2psi, kw * dpsi
@@ -525,7 +525,7 @@ def contact_node_pair_scatter(r):
     """The node-pair blocks Hn of ``contact_hessian_blocks`` summed straight into an assembly
     buffer: ``add(acc, flat, skip)`` (flat (na,10,3,3): the tissue plan of the points' tets, as
     ``tissue.exact_hessian_scatter``), one compiled pass, no values array."""
-    s, g, G, J, kw, dpsi, d2psi = r["hessian_data"]
+    s, g, G, kw, dpsi, d2psi = r["hessian_data"]
     c = np.ascontiguousarray
     b, g, G = c(-s[:, 1:], float), c(g, float), c(G, float)
     al, be = c(kw * d2psi, float), c(kw * dpsi, float)
