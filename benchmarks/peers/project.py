@@ -35,7 +35,7 @@ class BodyForceTerm:
     def static_elements(self):
         return []
 
-    def evaluate(self, Y, state, gradient, hessian, project):
+    def evaluate(self, Y, state, gradient):
         E, g, _ = applied_force_terms(Y[self.q], self.F)
         # each free node appears once: the assembler may add the gradient without a scatter-sum
         return TermEval(float(np.sum(E)), self.q, g[:, 0, :], [], info={"unique_index": True})
