@@ -208,10 +208,14 @@ def child_engine(path, with_adjoint):
 
 
 def term_costs(sysm, state, model):
-    """CPU seconds per energy term at the equilibrium (value+gradient, then element Hessians),
-    and the contact's point location (one re-assignment pass): the braced scene's contact cost
-    shown beside the tissue's. Medians of 7."""
+    """CPU seconds per energy term at the equilibrium (value+gradient, then the exact element
+    Hessians: for a term whose blocks a compiled loop sums straight into the assembly, that loop,
+    into a scratch buffer), and the contact's point location (one re-assignment pass): the braced
+    scene's contact cost shown beside the tissue's. Medians of 7."""
+    from brace_cli.system import Scatter
+    A = sysm.assembler
     fr = sysm.Q.update(state)
+    scratch = np.zeros(A._pair_size)
     out = {}
     for term in sysm.terms:
         g, h = [], []
@@ -219,7 +223,9 @@ def term_costs(sysm, state, model):
             with Clock() as a:
                 tev = term.evaluate(fr.Y, state, gradient=True)
             with Clock() as b:
-                term.hessian(tev, fr.Y, state, False)
+                for Q, H, key in term.hessian(tev, fr.Y, state, False):
+                    if isinstance(H, Scatter):
+                        H.add(scratch, A.plan(Q, key, (H.a, H.b)).flat, A.lower.trash)
             g.append(a.cpu), h.append(b.cpu)
         out[term.name] = {"gradient": float(np.median(g)), "hessian": float(np.median(h))}
     c = getattr(model, "contact", None)

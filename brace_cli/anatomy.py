@@ -645,7 +645,6 @@ def build_anatomy(subject: dict, cfg: dict | None = None) -> Anatomy:
     # frontal tilt last, so the body x axis projects on the frontal plane at exactly
     # theta: Rz(th) Ry(psi) Rx(g) e_x = (cos psi cos th, cos psi sin th, -sin psi)
     R_v = _rz(theta) @ _ry(psi) @ _rx(gamma)
-    R_scol = _rz(theta) @ _ry(psi)
     ep_sup = np.tile([1.0, 0.0, 0.0], (_NV, 1))
     ep_inf = ep_sup.copy()
     cobb, iu, il = cobb_angle(R_v, ep_sup, ep_inf)

@@ -2,7 +2,8 @@
 
 Each is a plain module-level function, also callable uncompiled, next to the numpy code that
 computes the same values (tests compare the two). ``jit`` compiles it for one explicit signature
-(C-contiguous arrays: the callers make them so) when a term that uses it is built, so numba
+(C-contiguous arrays: the callers make them so) when a System with a term that uses it is built
+(the terms' ``prepare``), so numba
 (~0.3 s to import) is loaded only by the processes that build a System, never inside a timed
 solve, and the machine code is cached beside the module (``__pycache__``) for the next process.
 Why a compiled loop at all: docs/solver.md ("Compiled loops").
@@ -14,20 +15,22 @@ _COMPILED = {}
 
 
 def jit(fn, signature):
-    """``numba.njit(signature, cache=True, nogil=True)`` of ``fn``: compiled (or loaded from the
-    cache) on the first call of this, for exactly that signature."""
+    """``numba.njit(signature, cache=True)`` of ``fn``: compiled (or loaded from the cache) on
+    the first call of this, for exactly that signature."""
     key = (fn.__module__, fn.__qualname__)
     if key not in _COMPILED:
         import numba
-        _COMPILED[key] = numba.njit(signature, cache=True, nogil=True)(fn)
+        _COMPILED[key] = numba.njit(signature, cache=True)(fn)
     return _COMPILED[key]
 
 
 def check_targets(acc, flat, shape):
-    """``flat`` as the compiled loops take it (C-contiguous int64, no copy if it is already), after
-    refusing targets of the wrong shape or a buffer ``acc`` that is not a contiguous 1-D float64
-    array (the loops index without bounds checks; each checks every target against len(acc))."""
-    if flat.shape != shape or acc.dtype != np.float64 or acc.ndim != 1 or not acc.flags.c_contiguous:
-        raise ValueError(f"scatter targets: expected flat {shape} into a contiguous 1-D float64 buffer, "
+    """``flat`` C-contiguous (no copy if it is already) as the compiled loops take it, after
+    refusing int64 targets of another shape, or a buffer ``acc`` that is not a contiguous 1-D
+    float64 array (the loops index without bounds checks; each checks every target against
+    len(acc))."""
+    if flat.shape != shape or flat.dtype != np.int64 or acc.dtype != np.float64 or acc.ndim != 1 \
+            or not acc.flags.c_contiguous:
+        raise ValueError(f"scatter targets: expected int64 flat {shape} into a contiguous 1-D float64 buffer, "
                          f"got {flat.dtype} {flat.shape} into {acc.dtype} {acc.shape}")
-    return np.ascontiguousarray(flat, np.int64)
+    return np.ascontiguousarray(flat)

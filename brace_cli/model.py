@@ -64,7 +64,7 @@ class TissueTerm:
             add = exact_hessian_scatter(ev.info["kin"], self.volume, self.mu_e, self.lam_e, self.GG, self.cm.Gt)
             return [(self.Qe, Scatter(add, *UPPER), "tissue")]
         Hb = element_hessian_blocks(*ev.info["kin"], self.G, self.volume, self.mu_e, self.lam_e,
-                                    project=project, GG=self.GG, Gt=self.cm.Gt)
+                                    project=True, GG=self.GG, Gt=self.cm.Gt)
         return [(self.Qe, Blocks(Hb, *UPPER, component_major=True), "tissue")]
 
 

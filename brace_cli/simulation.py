@@ -4,7 +4,7 @@ import numpy as np
 from .bracefile import read_brace
 from .errors import InputError
 from .model import Model
-from .stagefile import check_finite, write_strings
+from .stagefile import check_finite
 from .trunk import read_trunk
 
 

@@ -377,8 +377,9 @@ class Pattern:
 class TermEval:
     """What a term returns: energy, quantity-space gradient, element Hessians.
 
-    hess: [(Q (ne,k), H, key)] with H (ne,3k,3k) symmetric matrices or `Blocks`; key a static
-    name (the elements never change), or ("tets", t): the non-brace slots are, in order, the
+    hess: [(Q (ne,k), H, key)] with H (ne,3k,3k) symmetric matrices, `Blocks`, `Scatter` (a
+    compiled loop that sums the blocks itself) or `BraceRows`; key a static name (the elements
+    never change), or ("tets", t): the non-brace slots are, in order, the
     nodes of tissue tets t (their pairs are the tissue term's), or None (pairs looked up).
     Every element has distinct quantities. `dof`: (indices, gradient, Hessian) of a term
     written directly in DoF space.

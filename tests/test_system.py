@@ -10,7 +10,6 @@ from toy import toy_config, toy_trunk
 def perturbed(model, rng, scale=0.01):
     s = model.rest_state()
     dx = rng.normal(size=model.layout.n) * scale
-    nb = model.layout.n_brace
     return model.system.apply(s, dx)
 
 
@@ -134,7 +133,6 @@ def test_block_pattern_equals_general_braced(coarse_s1, monkeypatch):
 def test_block_pattern_partial_blocks_and_fallback():
     """Partial group blocks (a lone diagonal, one entry), empty segments, and inputs outside the
     group structure (a row crossing groups: the general construction) give the general result."""
-    from brace_cli.system import Pattern
     starts = np.array([0, 7, 13, 16, 19])   # brace 7, a bone 6, three nodes
     n = 22
     rng = np.random.default_rng(0)
@@ -167,20 +165,27 @@ def test_static_plan_without_search_equals_searched(coarse_s1):
     assert np.array_equal(plan.flat_order(order), searched.flat_order(order)) and np.array_equal(plan.flat, searched.flat)
 
 
-def test_braced_hessian_lower_triangle(coarse_s1):
-    """The braced Hessian at the stored equilibrium (brace rows, bones, contact): only its lower
-    triangle is stored, `@` is the symmetric product, and E(x ⊕ h d) − E − h gᵀd − ½h² dᵀHd =
-    O(h³) (a missing mirror block or same-bone diagonal would leave O(h²))."""
+def braced_equilibrium(run):
+    """(model, state) of the stored braced equilibrium of a `coarse_s1` run, with its contact
+    assignment."""
     import h5py
-    import scipy.sparse as sp
     from brace_cli.commands.common import resolve_config
     from brace_cli.simulation import model_from_file
     from brace_cli.system import State
-    with h5py.File(coarse_s1 / "sim.h5") as f:
+    with h5py.File(run / "sim.h5") as f:
         model = model_from_file(f, resolve_config(None, (), f.attrs["config_yaml"]))
         st = State(f["state/brace/dofs"][()], f["state/bones/translation"][()],
                    f["state/bones/rotation"][()], f["state/tissue/nodes"][()])
         model.contact.assign[:] = f["state/brace/contact_tet"][()]
+    return model, st
+
+
+def test_braced_hessian_lower_triangle(coarse_s1):
+    """The braced Hessian at the stored equilibrium (brace rows, bones, contact): only its lower
+    triangle is stored, `@` is the symmetric product, and E(x ⊕ h d) − E − h gᵀd − ½h² dᵀHd =
+    O(h³) (a missing mirror block or same-bone diagonal would leave O(h²))."""
+    import scipy.sparse as sp
+    model, st = braced_equilibrium(coarse_s1)
     sysm = model.system
     ev = sysm.evaluate(st, gradient=True, hessian=True, project=False)
     H = ev["hessian"]
@@ -198,3 +203,41 @@ def test_braced_hessian_lower_triangle(coarse_s1):
                             - h * ev["grad"] @ d - 0.5 * h * h * d @ Hd) for h in hs])
         rates = np.log2(rem[:-1] / rem[1:])
         assert np.median(rates[1:]) > 2.7, (rem, rates)
+
+
+def test_compiled_scatter_assembly_equals_blocks_assembly(coarse_s1, monkeypatch):
+    """The exact braced Hessian assembled through the compiled loops (`Scatter`: the tissue's
+    blocks, the contact's node pairs via the tissue plan of their tets, the trash skipped) is the
+    one the numpy `Blocks` of the same blocks give, entry by entry."""
+    from brace_cli.energies import contact as C
+    from brace_cli.energies.tissue import UPPER, element_hessian_blocks
+    from brace_cli.system import Blocks, BraceRows, Scatter
+    model, st = braced_equilibrium(coarse_s1)
+    sysm = model.system
+    ev = sysm.evaluate(st, gradient=True)
+    terms = {t.name: t for t in sysm.terms}
+    kinds = {name: [type(H) for _, H, _ in terms[name].hessian(ev["evals"][name], ev["Y"], st, False)]
+             for name in ("tissue", "contact")}
+    assert kinds == {"tissue": [Scatter], "contact": [Scatter, BraceRows]}
+    assert len(ev["evals"]["contact"].info["Qe"]) > 10
+    H_compiled = sysm.hessian(ev, project=False).lower
+
+    tissue, contact = terms["tissue"], terms["contact"]
+
+    def tissue_blocks(tev, Y, state, project):
+        Hb = element_hessian_blocks(*tev.info["kin"], tissue.G, tissue.volume, tissue.mu_e, tissue.lam_e,
+                                    project=False, GG=tissue.GG, Gt=tissue.cm.Gt)
+        return [(tissue.Qe, Blocks(Hb, *UPPER, component_major=True), "tissue")]
+
+    def contact_blocks(tev, Y, state, project):
+        Qe, r = tev.info["Qe"], tev.info["result"]
+        Hn, Hqq, Hqn = C.contact_hessian_blocks(r)
+        return [(Qe[:, 1:], Blocks(Hn, *UPPER, component_major=True), ("tets", tev.info["tet"])),
+                (Qe, BraceRows(Hqq, Hqn), None)]
+
+    monkeypatch.setattr(tissue, "hessian", tissue_blocks)
+    monkeypatch.setattr(contact, "hessian", contact_blocks)
+    H_numpy = sysm.hessian(ev, project=False).lower
+    assert np.array_equal(H_compiled.indices, H_numpy.indices)
+    scale = np.abs(H_numpy.data).max()
+    np.testing.assert_allclose(H_compiled.data, H_numpy.data, rtol=0, atol=1e-14 * scale)

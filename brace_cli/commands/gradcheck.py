@@ -18,7 +18,6 @@ log = logging.getLogger("brace.gradcheck")
 @stage_options
 def command(input_file, design, eps, tolerance, pipeline, overrides):
     """Compare dL/dp (adjoint) with central differences; exit 1 above --tolerance."""
-    from ..errors import BraceError
     from ..objective import Evaluator
     from ..simulation import model_from_file, parse_design
     from ..stagefile import open_stage

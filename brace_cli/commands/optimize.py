@@ -1,9 +1,7 @@
 """`brace optimize sim.h5 -o opt.h5 --gradient adjoint|fd`: the brace design by L-BFGS-B."""
 import logging
-import sys
 
 import click
-import numpy as np
 
 from .common import check_output, config_text, output_option, resolve_config, stage_options, stored_config
 

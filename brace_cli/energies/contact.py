@@ -45,7 +45,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..compiled import check_targets as _check_targets, jit
+from ..compiled import check_targets, jit
 from ..rigid import cross
 from .tissue import UPPER
 
@@ -453,10 +453,21 @@ def contact_terms(q, weights, x_nodes, tets, phi, tet_index, k_c, hessian=False,
     return out
 
 
+def _block_factors(r):
+    """What every Hessian block of a ``contact_terms`` result is made of, component-major
+    (element index last): barycentrics b (4,na), α = k_c w ψ'', β = k_c w ψ', g (3,na),
+    ∇b (4,3,na) and g gᵀ (3,3,na)."""
+    s, g, G, kw, dpsi, d2psi = r["hessian_data"]
+    gc, Gc = np.ascontiguousarray(g.T), np.ascontiguousarray(G.transpose(1, 2, 0))
+    return -s[:, 1:].T, kw * d2psi, kw * dpsi, gc, Gc, gc[:, None] * gc[None, :]
+
+
 def contact_hessian_blocks(r):
     r"""The blocks of the element Hessians k_c w_k (ψ'' J Jᵀ + ψ' ∇²φ) of a ``contact_terms``
     result ``r`` (its active points, tets and barycentrics: nothing is located or recomputed),
-    in the form the assembler takes them (the full 15×15 matrices are never formed).
+    from which ``contact_hessian`` forms the dense 15×15 matrices (projection, design
+    derivatives). The exact Newton Hessian takes the same blocks by other routes: the node
+    pairs through ``contact_node_pair_scatter``, the brace point's through ``contact_brace_blocks``.
 
     With the slot scalars and vectors of the module doc (s = (1, −b), m = (0, −∇b)),
     α = k_c w ψ'', β = k_c w ψ', the (s, t) block is α s_s s_t g gᵀ + β (s_t g m_sᵀ + s_s m_t gᵀ):
@@ -468,12 +479,8 @@ def contact_hessian_blocks(r):
 
     Computed component-major (element index last), where numpy's loops are long.
     """
-    s, g, G, kw, dpsi, d2psi = r["hessian_data"]
-    b = -s[:, 1:].T                                                      # (4,na)
-    al, be = kw * d2psi, kw * dpsi
+    b, al, be, gc, Gc, gg = _block_factors(r)
     ia, ib = UPPER
-    gc, Gc = np.ascontiguousarray(g.T), np.ascontiguousarray(G.transpose(1, 2, 0))  # (3,na), (4,3,na)
-    gg = gc[:, None] * gc[None, :]                                       # g gᵀ (3,3,na)
     gG = gc[None, :, None] * Gc[:, None, :]                              # g ∇b_aᵀ (4,3,3,na)
     Gg = np.swapaxes(gG, 1, 2)                                           # ∇b_a gᵀ
     Hn = (al * b[ia] * b[ib])[:, None, None] * gg                        # (10,3,3,na)
@@ -484,27 +491,23 @@ def contact_hessian_blocks(r):
 
 def contact_brace_blocks(r):
     """(Hqq (na,3,3), Hqn (na,3,12)) of ``contact_hessian_blocks``: the brace point's blocks."""
-    s, g, G, kw, dpsi, d2psi = r["hessian_data"]
-    na = len(kw)
-    b = -s[:, 1:].T                                                      # (4,na)
-    al, be = kw * d2psi, kw * dpsi
-    gc, Gc = np.ascontiguousarray(g.T), np.ascontiguousarray(G.transpose(1, 2, 0))  # (3,na), (4,3,na)
-    gg = gc[:, None] * gc[None, :]                                       # g gᵀ (3,3,na)
+    b, al, be, gc, Gc, gg = _block_factors(r)
     Gg = Gc[:, :, None] * gc[None, None, :]                              # ∇b_a gᵀ (4,3,3,na)
     Hqn = -(al * b)[:, None, None] * gg - be * Gg                        # (4,3,3,na)
     return (np.ascontiguousarray((al * gg).transpose(2, 0, 1)),
-            np.ascontiguousarray(Hqn.transpose(3, 1, 0, 2)).reshape(na, 3, 12))
+            np.ascontiguousarray(Hqn.transpose(3, 1, 0, 2)).reshape(len(al), 3, 12))
 
 
-def _scatter_node_pairs(acc, flat, skip, b, g, G, al, be, pa, pb):
+def _scatter_node_pairs(acc, flat, skip, bary, g, G, alpha, beta, pa, pb):
     """acc[flat[e, p, i, k]] += (Hn)_e,p[i, k] of ``contact_hessian_blocks`` for every active
-    point e, except at ``skip`` (compiled: ``compiled.jit``); b (na,4), g (na,3), G (na,4,3)."""
+    point e, except at ``skip`` (compiled: ``compiled.jit``); bary (na,4), g (na,3), G (na,4,3):
+    (Hn)_ab[i, k] = α b_a b_b g_i g_k + β b_b g_i ∇b_a[k] + β b_a ∇b_b[i] g_k."""
     n = acc.shape[0]
-    for e in range(al.shape[0]):
+    for e in range(alpha.shape[0]):
         for p in range(pa.shape[0]):
-            a, c = pa[p], pb[p]
-            s0 = al[e] * b[e, a] * b[e, c]
-            sa, sc = be[e] * b[e, a], be[e] * b[e, c]
+            a, b = pa[p], pb[p]
+            alpha_ab = alpha[e] * bary[e, a] * bary[e, b]
+            beta_a, beta_b = beta[e] * bary[e, a], beta[e] * bary[e, b]
             for i in range(3):
                 for k in range(3):
                     t = flat[e, p, i, k]
@@ -512,7 +515,8 @@ def _scatter_node_pairs(acc, flat, skip, b, g, G, al, be, pa, pb):
                         continue
                     if t < 0 or t >= n:
                         raise IndexError("scatter target outside the buffer (assembly bug)")
-                    acc[t] += s0 * (g[e, i] * g[e, k]) + sc * (g[e, i] * G[e, a, k]) + sa * (G[e, c, i] * g[e, k])
+                    acc[t] += alpha_ab * (g[e, i] * g[e, k]) + beta_b * (g[e, i] * G[e, a, k]) \
+                        + beta_a * (G[e, b, i] * g[e, k])
 
 
 def compiled_kernels():
@@ -526,15 +530,15 @@ def contact_node_pair_scatter(r):
     buffer: ``add(acc, flat, skip)`` (flat (na,10,3,3): the tissue plan of the points' tets, as
     ``tissue.exact_hessian_scatter``), one compiled pass, no values array."""
     s, g, G, kw, dpsi, d2psi = r["hessian_data"]
-    c = np.ascontiguousarray
-    b, g, G = c(-s[:, 1:], float), c(g, float), c(G, float)
-    al, be = c(kw * d2psi, float), c(kw * dpsi, float)
-    pa, pb = (c(x, np.int64) for x in UPPER)
+    contiguous = np.ascontiguousarray
+    bary, g, G = contiguous(-s[:, 1:], float), contiguous(g, float), contiguous(G, float)
+    alpha, beta = contiguous(kw * d2psi, float), contiguous(kw * dpsi, float)
+    pa, pb = (contiguous(x, np.int64) for x in UPPER)
     kernel = compiled_kernels()["node_pairs"]
 
     def add(acc, flat, skip):
-        flat = _check_targets(acc, flat, (len(al), len(pa), 3, 3))
-        kernel(acc, flat, int(skip), b, g, G, al, be, pa, pb)
+        flat = check_targets(acc, flat, (len(alpha), len(pa), 3, 3))
+        kernel(acc, flat, int(skip), bary, g, G, alpha, beta, pa, pb)
     return add
 
 
