@@ -282,10 +282,11 @@ def _grid_pairs(lo, hi, q, slack):
     m, tet, start = m[hit], tet[hit], first[key[hit]]
     tj = np.repeat(tet, m)
     pr = porder[np.repeat(start - (np.cumsum(m) - m), m) + np.arange(len(tj))]
-    qp, l, u = q[pr], lo[tj], hi[tj]
-    inside = (qp[:, 0] >= l[:, 0]) & (qp[:, 0] <= u[:, 0]) & (qp[:, 1] >= l[:, 1]) & (qp[:, 1] <= u[:, 1]) \
-        & (qp[:, 2] >= l[:, 2]) & (qp[:, 2] <= u[:, 2])
-    return pr[inside], tj[inside]
+    for ax in range(3):  # the box test one axis at a time on 1-D columns, misses dropped early:
+        qa = q[:, ax][pr]  # the same pairs, in the same order, as the (pairs,3) gathers (~2x faster)
+        ok = (qa >= lo[:, ax][tj]) & (qa <= hi[:, ax][tj])
+        pr, tj = pr[ok], tj[ok]
+    return pr, tj
 
 
 class TetLocator:
