@@ -3,11 +3,13 @@
 Each is a plain module-level function, also callable uncompiled, next to the numpy code that
 computes the same values (tests compare the two). ``jit`` compiles it for one explicit signature
 (C-contiguous arrays: the callers make them so) when a System with a term that uses it is built
-(the terms' ``prepare``), so numba
-(~0.3 s to import) is loaded only by the processes that build a System, never inside a timed
-solve, and the machine code is cached beside the module (``__pycache__``) for the next process.
-Why a compiled loop at all: docs/solver.md ("Compiled loops").
+(the terms' ``prepare``), so numba (~0.3 s to import) is loaded only by the processes that build
+a System, never inside a timed solve, and the machine code is cached beside the module
+(``__pycache__``) for the next process. Why a compiled loop at all: docs/solver.md ("Compiled
+loops").
 """
+
+import logging
 
 import numpy as np
 
@@ -20,7 +22,11 @@ def jit(fn, signature):
     key = (fn.__module__, fn.__qualname__)
     if key not in _COMPILED:
         import numba
-        _COMPILED[key] = numba.njit(signature, cache=True)(fn)
+        try:
+            _COMPILED[key] = numba.njit(signature, cache=True)(fn)
+        except RuntimeError as exc:  # no writable cache (read-only install and home): compile here
+            logging.getLogger("brace").debug("numba cache unavailable (%s); compiling in memory", exc)
+            _COMPILED[key] = numba.njit(signature)(fn)
     return _COMPILED[key]
 
 
