@@ -26,7 +26,9 @@ Issue 7 keys (ratios measured in one run; absolute figures beside them):
   capped at the same number of L-BFGS iterations (--fd-steps, default 5), both starting cold.
   FD as in the paper (Eq. 11, `gradient.fd_solve fresh`: each perturbed design is solved the way
   the optimiser solves any design). fd_warm_over_adjoint_K*: the same with warm FD (each
-  perturbed equilibrium from the base one, reusing its factorisation: the cheapest FD).
+  perturbed equilibrium from the base one, reusing its factorisation: the cheapest FD). The
+  adjoint optimisation (~2 s) runs three times and the median run counts (one 0.3 s hiccup of
+  a shared host would move the ratio by 15 %); each FD optimisation (4-200 s) runs once.
 * optimize_wall_s: `brace optimize sim.h5 --gradient adjoint` on S1 at the default settings
   (uncapped), wall time of the CLI process.
 * newton_iter_slope: least-squares slope of log(Newton iteration time) against log(tets) over
@@ -358,10 +360,15 @@ def main():
         for K in ((3, 6) if args.quick else (3, 6, 12)):
             bf = tmp / f"brace_K{K}.h5"
             cli("init-brace", tmp / "mesh_default.h5", "-o", bf, "--set", f"design.n_heights={K}")
-            a = child("optimize", bf, "adjoint", args.fd_steps)
+            # the adjoint optimisation takes ~2 s, so one hiccup of a shared host (0.3 s) moves the
+            # ratio by 15 %: it runs three times and the median run counts; FD (17-200 s) once
+            runs = sorted((child("optimize", bf, "adjoint", args.fd_steps) for _ in range(3)),
+                          key=lambda r: r["cpu_s"])
+            a = runs[1]
             f_ = child("optimize", bf, "fd", args.fd_steps)
             w = child("optimize", bf, "fdwarm", args.fd_steps)
-            absolute["fd_vs_adjoint"][f"K{K}"] = {"adjoint": a, "fd": f_, "fd_warm": w}
+            absolute["fd_vs_adjoint"][f"K{K}"] = {"adjoint": a, "fd": f_, "fd_warm": w,
+                                                  "adjoint_runs_cpu_s": [r["cpu_s"] for r in runs]}
             for variant, r in (("fd", f_), ("fd_warm", w)):
                 ok = "failed" not in a and "failed" not in r
                 out[f"{variant}_over_adjoint_K{K}"] = r["cpu_s"] / a["cpu_s"] if ok else None
@@ -371,7 +378,9 @@ def main():
             desc = lambda r: (f"{r['cpu_s']:.1f} s CPU, {r['wall_s']:.1f} wall ({r['evaluations']} evaluations, "  # noqa: E731
                               f"{r['solves']} solves)" if "failed" not in r else f"FAILED after {r['cpu_s']:.1f} s: {r['failed']}")
             ratio = lambda key: f" = {out[key]:.2f}" if out[key] is not None else ""  # noqa: E731
-            print(f"[{time.perf_counter() - t_all:6.0f} s] K={K:2d}: adjoint {desc(a)}; fd (fresh) {desc(f_)}"
+            adjoint_runs = ", ".join(f"{r['cpu_s']:.2f}" for r in runs)
+            print(f"[{time.perf_counter() - t_all:6.0f} s] K={K:2d}: adjoint {desc(a)} (median of {adjoint_runs} s); "
+                  f"fd (fresh) {desc(f_)}"
                   f"{ratio(f'fd_over_adjoint_K{K}')}; fd (warm) {desc(w)}{ratio(f'fd_warm_over_adjoint_K{K}')}", flush=True)
     return finish(args, out, absolute, t_all)
 
