@@ -22,7 +22,7 @@ from .system import Blocks, BraceRows, Layout, Quantities, Scatter, State, Syste
 class TissueTerm:
     """W_tissue: Neo-Hookean (log J) on the tetrahedra; quantities = tissue nodes."""
     name = "tissue"
-    reuses = True  # evaluate(..., prev=) takes F, J from an energy-only evaluation
+    reuses = True  # evaluate(..., prev=): F, J of an energy-only evaluation, or all of one with the gradient
 
     def __init__(self, node_q, nodes, tets, mu, lam):
         self.q = node_q
@@ -44,6 +44,8 @@ class TissueTerm:
         tissue_kernels()  # compiled (or loaded) now, not inside the first solve
 
     def evaluate(self, Y, state, gradient, prev=None):
+        if prev is not None and "kin" in prev.info:  # that evaluation had the gradient already (a
+            return prev  # trial re-evaluated after new contact assignments: the tissue is the same)
         x = Y[self.q]
         cm = self.cm  # component-major kinematics (energies/tissue.ComponentMajor)
         FJ = prev.info.get("FJ") if prev is not None else None
