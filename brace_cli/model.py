@@ -124,13 +124,13 @@ class LoadTerm:
 
     def evaluate(self, Y, state, gradient):
         Ef, gf, _ = applied_force_terms(Y[self.qp], self.F)
-        Em, gm, _ = applied_moment_terms(Y[self.qu], self.M)
+        Em, gm, Hm = applied_moment_terms(Y[self.qu], self.M)
         idx = np.concatenate([self.qp, self.qu.ravel()])
         g = np.concatenate([gf.reshape(-1, 3), gm.reshape(-1, 3)])
-        return TermEval(float(np.sum(Ef) + np.sum(Em)), idx, g)
+        return TermEval(float(np.sum(Ef) + np.sum(Em)), idx, g, info={"H_m": Hm})
 
     def hessian(self, ev, Y, state, project):
-        return [(self.qu, applied_moment_terms(Y[self.qu], self.M)[2], "loads_m")]  # forces: linear
+        return [(self.qu, ev.info["H_m"], "loads_m")]  # the forces are linear: no Hessian
 
 
 class BraceMap:
@@ -388,15 +388,11 @@ class RegTerm:
         return []
 
     def evaluate(self, Y, state, gradient):
-        E, g, _ = regularization_terms(state.q, self.k)
-        ev = TermEval(float(E))
-        ev.dof = (np.arange(7), g, None)
-        return ev
+        E, g, H = regularization_terms(state.q, self.k)
+        return TermEval(float(E), dof=(np.arange(7), g, H))  # constant H: System.hessian adds it
 
     def hessian(self, ev, Y, state, project):
-        E, g, H = regularization_terms(state.q, self.k)
-        ev.dof = (np.arange(7), g, H)
-        return []
+        return []  # written directly in DoF space (`dof`)
 
 
 class Model:

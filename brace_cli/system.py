@@ -774,11 +774,15 @@ class Assembler:
         """Positions in acc["rows"] (quantity, brace DoF, component) of the values J_aᵀ H_an
         (ne,7,3 ns) of brace point a with the quantities Qn (ne,ns)."""
         if offsets is None:
-            offsets = self._row_offsets.get(Qn.shape[1])
-            if offsets is None:
-                offsets = self._row_offsets[Qn.shape[1]] = \
-                    (3 * np.arange(self.nb))[:, None] + np.tile(np.arange(3), Qn.shape[1])
+            offsets = self._brace_row_offsets(Qn.shape[1])
         return (np.repeat(3 * self.nb * Qn, 3, axis=1)[:, None, :] + offsets).ravel()
+
+    def _brace_row_offsets(self, ns):
+        """Offsets (7, 3 ns) of (brace DoF, component) in the brace rows of ns quantities
+        (memoised per ns)."""
+        if ns not in self._row_offsets:
+            self._row_offsets[ns] = (3 * np.arange(self.nb))[:, None] + np.tile(np.arange(3), ns)
+        return self._row_offsets[ns]
 
     def _slot_layout(self, k, s, pa, pb):
         """For elements of k slots with non-brace slots s and their pairs (pa, pb): the flat
@@ -792,8 +796,7 @@ class Assembler:
             cols = 3 * s[pb][:, None, None] + i3[None, None, :]         # (P,1,3)
             contiguous = len(s) and np.array_equal(s, np.arange(s[0], s[0] + len(s)))
             cs = slice(3 * s[0], 3 * s[-1] + 3) if contiguous else (3 * s[:, None] + i3).ravel()
-            offsets = (3 * np.arange(self.nb))[:, None] + np.tile(i3, len(s))
-            self._slot_memo[key] = (rows * 3 * k + cols).ravel(), cs, offsets
+            self._slot_memo[key] = (rows * 3 * k + cols).ravel(), cs, self._brace_row_offsets(len(s))
         return self._slot_memo[key]
 
     def add_dof(self, acc, idx, H):

@@ -51,22 +51,20 @@ def pcg(A, b, M, rtol, max_it):
 
 
 def whatif_newton(mesh, cg_max, tol=P.TOLERANCE_N):
-    from sksparse.cholmod import analyze
+    from brace_cli.newton import Factorizer  # the engine's CHOLMOD set-up (ordering, thread cap)
     t0 = time.perf_counter()
     system, state = project.build(mesh)
     ev = system.evaluate(state, gradient=True)
-    symbolic, factors, cg_its, it = None, 0, [], 0
+    fac, symbolic, factors, cg_its, it = Factorizer(), None, 0, [], 0
     while np.max(np.abs(ev["grad"])) > tol:
         g = ev["grad"]
-        H = system.evaluate(state, gradient=True, hessian=True, project=False)["hessian"]
+        H = system.hessian(ev, project=False)  # from the state's own evaluation
         dx = None
         if symbolic is not None:
             dx, k = pcg(H, -g, symbolic, 1e-8, cg_max)
             cg_its.append(k)
         if dx is None:
-            if symbolic is None:
-                symbolic = analyze(H.lower, mode="supernodal")
-            symbolic.cholesky_inplace(H.lower)
+            symbolic = fac.factor(H)
             factors += 1
             dx = symbolic(-g)
         alpha, E0, slope = 1.0, ev["energy"], float(g @ dx)

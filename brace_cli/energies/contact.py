@@ -487,12 +487,13 @@ def contact_hessian_blocks(r):
     Hn = (al * b[ia] * b[ib])[:, None, None] * gg                        # (10,3,3,na)
     Hn += (be * b[ib])[:, None, None] * gG[ia]
     Hn += (be * b[ia])[:, None, None] * Gg[ib]
-    return (Hn.transpose(1, 2, 3, 0),) + contact_brace_blocks(r)
+    return (Hn.transpose(1, 2, 3, 0),) + contact_brace_blocks(r, (b, al, be, gc, Gc, gg))
 
 
-def contact_brace_blocks(r):
-    """(Hqq (na,3,3), Hqn (na,3,12)) of ``contact_hessian_blocks``: the brace point's blocks."""
-    b, al, be, gc, Gc, gg = _block_factors(r)
+def contact_brace_blocks(r, factors=None):
+    """(Hqq (na,3,3), Hqn (na,3,12)) of ``contact_hessian_blocks``: the brace point's blocks
+    (``factors``: ``_block_factors(r)``, if already computed)."""
+    b, al, be, gc, Gc, gg = factors if factors is not None else _block_factors(r)
     Gg = Gc[:, :, None] * gc[None, None, :]                              # ∇b_a gᵀ (4,3,3,na)
     Hqn = -(al * b)[:, None, None] * gg - be * Gg                        # (4,3,3,na)
     return (np.ascontiguousarray((al * gg).transpose(2, 0, 1)),
