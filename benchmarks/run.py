@@ -24,8 +24,9 @@ The keys (ratios measured in one run; absolute figures beside them):
   gradients, same subject (S1, default mesh), same settings, design space of K heights, both
   capped at the same number of L-BFGS iterations (--fd-steps, default 5), both starting cold.
   FD as in the paper (Eq. 11, `gradient.fd_solve fresh`: each perturbed design is solved the way
-  the optimiser solves any design). fd_warm_over_adjoint_K*: the same with warm FD (each
-  perturbed equilibrium from the base one, reusing its factorisation: the cheapest FD). The
+  the optimiser solves a design, from the same start: the previous evaluation's equilibrium).
+  fd_warm_over_adjoint_K*: the same with warm FD (each perturbed equilibrium from the base one,
+  reusing its factorisation: the cheapest FD). The
   adjoint optimisation (~2 s) runs three times and the median run counts (one 0.3 s hiccup of
   a shared host would move the ratio by 15 %); each FD optimisation (4-200 s) runs once.
 * optimize_wall_s: `brace optimize sim.h5 --gradient adjoint` on S1 at the default settings
