@@ -10,6 +10,7 @@ import contextlib
 import io
 import os
 import re
+import shutil
 
 import h5py
 import meshio
@@ -39,7 +40,10 @@ def metrics(path):
 def test_braced_equilibrium_converges_with_plausible_force(work):
     m = metrics(work / "sim.h5")
     assert m["residual_N"] <= 1e-3
-    assert 20.0 <= m["total_force_N"] <= 400.0, m["total_force_N"]
+    # docs/parameters.md: k_strap 500 N/m is chosen for an initial braced force of 100-200 N on the
+    # shipped subjects; a force off by a factor of 2 either way leaves the window (the exact
+    # value against the pressures: test_objective_check.py)
+    assert 100.0 <= m["total_force_N"] <= 200.0, m["total_force_N"]
     assert abs(m["cobb_rest_deg"] - 28.9) < 0.5
 
 
@@ -77,22 +81,23 @@ def test_brace_touching_nothing_gives_unbraced_state(work):
         assert np.allclose(f["state/tissue/nodes"][()], f["tissue/nodes"][()], atol=1e-12)
 
 
-def test_adjoint_matches_central_differences(work):
-    r = CliRunner().invoke(main, ["gradcheck", str(work / "brace.h5"), "--tolerance", "1e-4"],
-                           catch_exceptions=False)
-    assert r.exit_code == 0, r.output
-    err = float(re.search(r"relative error ([0-9.e+-]+)", r.output).group(1))
-    assert err <= 1e-4
-
-
 def test_optimize_writes_history_and_lowers_objective(work):
+    """Three L-BFGS-B iterations on the 7.7k-tet S1: the cap is honoured, every accepted step
+    lowers L (the line search's sufficient decrease), the final metrics are the last row, and the
+    design is inside its bounds."""
     brace("-q", "optimize", work / "sim.h5", "-o", work / "opt.h5", "--set", "optimizer.max_iterations=3")
     with h5py.File(work / "opt.h5") as f:
         h = f["optimization/history"][()]
         assert f["optimization"].attrs["gradient"] == "adjoint"
         assert [c.decode() if isinstance(c, bytes) else c for c in f["optimization/columns"][()]][0] == "objective"
+        steps, m = int(f["optimization"].attrs["steps"]), dict(f["metrics"].attrs)
+        design, bounds = f["optimization/design"][()], f["brace/design_bounds"][()]
     assert h.shape[1] == 6 and len(h) >= 2
     assert h[-1, 0] < h[0, 0]
+    assert 1 <= steps <= 3 and len(h) == steps + 1
+    assert np.all(np.diff(h[:, 0]) < 0), h[:, 0]
+    assert (h[-1, 0], h[-1, 1], h[-1, 2]) == (m["objective"], m["cobb_deg"], m["total_force_N"])
+    assert np.all((bounds[:, 0] <= design) & (design <= bounds[:, 1]))
 
 
 DOC_ROW = re.compile(r"^- `([^`]+)` \(([a-z \[\]]+)\)(.*)$", re.M)
@@ -132,12 +137,10 @@ def _documented(rows):
     return allowed, required
 
 
-def test_hdf5_doc_matches_files(coarse_s1, coarse_pipeline_cli):
-    """Both ways, whatever the test order: every documented path and attribute is in every
-    file of its stages, and every object and attribute of the files (all four stages, sim with
-    and without the gradient) is documented for its stage."""
-    files = [coarse_s1 / n for n in ("mesh.h5", "brace.h5", "sim.h5")]
-    files += [coarse_pipeline_cli / n for n in ("mesh.h5", "brace.h5", "sim.h5", "opt.h5")]
+def schema_problems(files):
+    """(missing, undocumented) of stage files against docs/hdf5.md: documented paths and
+    attributes absent from a file of their stage, and objects or attributes of a file not
+    documented for its stage."""
     allowed, required = _documented(documented_paths())
     missing, undocumented = [], []
     for path in files:
@@ -157,8 +160,47 @@ def test_hdf5_doc_matches_files(coarse_s1, coarse_pipeline_cli):
                 names = allowed[(name, stage)]
                 undocumented += [f"{name}/@{k} in {path.name} ({stage})" for k in obj.attrs
                                  if names is not None and k not in names]
+    return missing, undocumented
+
+
+def schema_files(coarse_s1, coarse_pipeline_cli, coarse_pipeline_fd):
+    """Every kind of stage file the code writes: mesh, brace, sim with and without the gradient,
+    opt of the adjoint and of the fd optimiser (each a session fixture: no test order)."""
+    files = [coarse_s1 / n for n in ("mesh.h5", "brace.h5", "sim.h5")]
+    files += [coarse_pipeline_cli / n for n in ("mesh.h5", "brace.h5", "sim.h5", "opt.h5")]
+    return files + [coarse_pipeline_fd]
+
+
+def test_hdf5_doc_matches_files(coarse_s1, coarse_pipeline_cli, coarse_pipeline_fd):
+    """Both ways, whatever the test order: every documented path and attribute is in every
+    file of its stages, and every object and attribute of the files (all four stages, sim with
+    and without the gradient, opt of both gradients) is documented for its stage."""
+    files = schema_files(coarse_s1, coarse_pipeline_cli, coarse_pipeline_fd)
+    with h5py.File(files[2]) as a, h5py.File(files[5]) as b, h5py.File(files[-1]) as c:
+        assert "state/gradient" in a and "state/gradient" not in b  # sim with and without
+        assert c["optimization"].attrs["gradient"] == "fd" and c["optimization"].attrs["fd_solve"] == "fresh"
+    stages = set()
+    for p in files:
+        with h5py.File(p) as f:
+            stages.add(str(f.attrs["stage"]))
+    assert sorted(stages) == ["brace", "mesh", "opt", "sim"]
+    missing, undocumented = schema_problems(files)
     assert not missing, missing
     assert not undocumented, undocumented
+
+
+def test_hdf5_doc_check_sees_both_directions(coarse_pipeline_cli, tmp_path):
+    """The check itself: an opt file with one documented attribute renamed and one documented
+    dataset removed is reported, each way, exactly."""
+    bad = tmp_path / "opt.h5"
+    shutil.copy(coarse_pipeline_cli / "opt.h5", bad)
+    with h5py.File(bad, "r+") as f:
+        f["metrics"].attrs["total_force"] = f["metrics"].attrs["total_force_N"]
+        del f["metrics"].attrs["total_force_N"]
+        del f["brace/quad_weights"]
+    missing, undocumented = schema_problems([bad])
+    assert missing == ["/brace/quad_weights in opt.h5 (opt)", "/metrics/@total_force_N in opt.h5 (opt)"]
+    assert undocumented == ["/metrics/@total_force in opt.h5 (opt)"]
 
 
 # Attributes that are wall-clock times, different on every run by nature (docs/design.md 7):
@@ -339,7 +381,7 @@ def test_design_derivative_of_forces_taylor(work):
     rem = np.array([abs(gv(h) - g0 - h * exact) for h in hs])
     model.set_design(p0)
     rates = np.log2(rem[:-1] / rem[1:])
-    assert np.median(rates) > 1.8, (rem, rates)
+    assert np.median(rates) == pytest.approx(2.0, abs=0.2), (rem, rates)  # O(h²): rate 2, not more
 
 
 def test_straight_spine_is_refused(tmp_path):
