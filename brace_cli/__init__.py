@@ -9,9 +9,9 @@ The Python API, one function per stage and command of the `brace` CLI (which wra
     opt = bc.optimize(eq, gradient="adjoint")
     opt.save("work/S1/opt.h5"); again = bc.load("work/S1/opt.h5")
 
-Stages: `mesh`, `init_brace`, `simulate`, `optimize` return stage objects (`MeshStage`,
+Stages: `mesh`, `calibrate`, `init_brace`, `simulate`, `optimize` return stage objects (`MeshStage`,
 `BraceStage`, `SimStage`, `OptStage`: stages/objects.py) that hold what their stage file holds;
-`load` reads any stage file. Commands: `gradcheck`, `build_report` (`brace report`; `brace_cli.report` is the
+`load` reads any stage file. Commands: `uq`, `gradcheck`, `build_report` (`brace report`; `brace_cli.report` is the
 report subpackage), `export`, `export_subject`, `inspect`, `sweep`; `model_of` gives the scene
 model of a stage (tests, benchmarks).
 
@@ -27,6 +27,7 @@ __version__ = "0.1.0"
 
 _API = {
     "mesh": "brace_cli.stages.mesh", "init_brace": "brace_cli.stages.init_brace",
+    "calibrate": "brace_cli.stages.calibrate", "uq": "brace_cli.stages.uq",
     "simulate": "brace_cli.stages.simulate", "optimize": "brace_cli.stages.simulate",
     "load": "brace_cli.stages.objects", "MeshStage": "brace_cli.stages.objects",
     "BraceStage": "brace_cli.stages.objects", "SimStage": "brace_cli.stages.objects",

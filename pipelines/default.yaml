@@ -132,3 +132,28 @@ gradient:
   fd_solve: fresh              # fresh: each perturbed design solved like any design (Eq. 11, the
                                # paper's baseline); warm: from the base equilibrium, reusing its
                                # factorisation (the cheapest FD; docs/objective.md)
+
+# Per-patient stiffness from a flexibility radiograph (`brace calibrate`; docs/personalisation.md).
+calibration:
+  supine:                      # the standing gravity removed: each segment's weight applied upward
+    body_mass_index_kg_per_m2: 18.0    # the subject file has no weight: median BMI of 12-year-old girls (WHO 2007)
+    above_T1_mass_fraction: 0.181      # head and neck 0.081 + two arms 2 x 0.050 (Dempster, Winter 2009 Table 4.1)
+    trunk_T1_L5_mass_fraction: 0.355   # thorax 0.216 + abdomen 0.139 (same table), spread over T1..L5
+    gravity_m_per_s2: 9.81
+  side_bending:                # a pure lateral moment on T1 toward the convex side, pelvis fixed
+    moment_Nm: 7.5                     # the in-vitro moment that reproduces in-vivo ranges of motion (Wilke 1998)
+  scales: [tissue, joints_intervertebral, joints_costal]  # fitted as one common factor (the identifiable combination)
+  bounds: [0.05, 20.0]                 # of that factor
+  tolerance_deg: 0.01                  # |calibrated - measured| accepted
+  max_iterations: 30                   # test-scene solves of the least-squares fit
+
+# Sensitivity and uncertainty of a design (`brace uq`; docs/uncertainty.md): scale ranges of the
+# uncertain parameters, each sampled log-uniformly in [low, high] by a Latin hypercube.
+uq:
+  ranges:
+    tissue: [0.6, 1.6]                 # abdominal wall CV 12-21 %, muscle 17 %, fat 73 % (Song 2006, Isogai 2022)
+    joints_intervertebral: [0.5, 2.0]  # specimen spread (Gould 2024), in-vivo 0.02-11.8 N/deg (Wong 2024)
+    joints_costal: [0.5, 2.0]          # costovertebral rotation 0.55-1.8 N*m/rad around 0.9 (J Biomech 2024)
+    contact: [0.3, 3.0]                # numerical penalty: no measured foam stiffness (a numerical sensitivity)
+    strap: [0.63, 1.42]                # strap tension 26.8-60.4 N around 42.5 N (Luo 2024)
+  relative_width: null                 # a number w: every range [1 - w, 1 + w] instead (the first-order check)

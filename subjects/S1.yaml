@@ -14,3 +14,10 @@ secondary_curves: []
 kyphosis_deg: 35
 lordosis_deg: 45
 seed: 0
+# Side-bending radiograph: the cohort's mean flexibility 1 - 17.9/32.9 = 0.46 (82 braced patients,
+# King Chulalongkorn Memorial Hospital; docs/personalisation.md).
+flexibility:
+  test: side_bending
+  cobb_deg: 15.6
+  side: right
+  source: "mean side-bending flexibility 0.46 (Chulalongkorn cohort, 82 braced AIS patients)"

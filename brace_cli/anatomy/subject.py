@@ -16,7 +16,10 @@ from brace_cli.io.config import VERTEBRAE, parse_yaml, read_text
 
 CURVE_KEYS = {"cobb_deg", "apex", "upper_end", "lower_end", "convex_side"}
 TOP_KEYS = {"id", "sex", "age_years", "height_cm", "curve", "secondary_curves",
-            "kyphosis_deg", "lordosis_deg", "geometry", "seed"}
+            "kyphosis_deg", "lordosis_deg", "geometry", "seed", "flexibility"}
+FLEXIBILITY_KEYS = {"test", "cobb_deg", "side", "source"}
+FLEXIBILITY_TESTS = ("supine", "side_bending", "fulcrum_bending")
+SIDED_TESTS = ("side_bending", "fulcrum_bending")
 GEOMETRY_KEYS = {"skin", "landmarks", "units"}
 
 DEFAULTS = {"sex": "female", "age_years": None, "secondary_curves": [], "seed": 0}
@@ -52,6 +55,49 @@ def _curve(src, field, curve):
     if curve["convex_side"] not in ("right", "left"):
         raise InputError(src, f"{field}.convex_side", f"expected right|left, got {curve['convex_side']!r}")
     out["convex_side"] = curve["convex_side"]
+    return out
+
+
+def _flexibility(src, flex, curve):
+    """The `flexibility:` section: the test, the Cobb angle measured on its radiograph (signed:
+    negative = the curve reversed, which bending tests often do), the side bent toward (or lain
+    on, over the fulcrum) for the sided tests, an optional source. All three tests correct the
+    curve, so the angle must be below the standing one (checked here when the file gives the
+    curve, by `brace calibrate` against the measured one otherwise)."""
+    field = "flexibility"
+    if not isinstance(flex, dict):
+        raise InputError(src, field, "expected a mapping with keys test, cobb_deg, side (sided tests), source")
+    for key in flex:
+        if key not in FLEXIBILITY_KEYS:
+            raise InputError(src, f"{field}.{key}", "unknown key")
+    for key in ("test", "cobb_deg"):
+        if key not in flex:
+            raise InputError(src, f"{field}.{key}", "required key is missing")
+    test = flex["test"]
+    if test not in FLEXIBILITY_TESTS:
+        raise InputError(src, f"{field}.test", f"expected {'|'.join(FLEXIBILITY_TESTS)}, got {test!r}")
+    out = {"test": test, "cobb_deg": _number(src, f"{field}.cobb_deg", flex["cobb_deg"], -90, 90, "deg")}
+    if test == "supine" and out["cobb_deg"] < 0:
+        raise InputError(src, f"{field}.cobb_deg", f"expected >= 0 deg for a supine film (lying does not reverse "
+                         f"a curve), got {flex['cobb_deg']!r}")
+    if test in SIDED_TESTS:
+        if "side" not in flex:
+            raise InputError(src, f"{field}.side", f"required key is missing (the side of the {test} test: right|left)")
+        if flex["side"] not in ("right", "left"):
+            raise InputError(src, f"{field}.side", f"expected right|left, got {flex['side']!r}")
+        if curve is not None and flex["side"] != curve["convex_side"]:
+            raise InputError(src, f"{field}.side", f"expected the convex side {curve['convex_side']} (the correcting "
+                             f"bend), got {flex['side']!r}")
+        out["side"] = flex["side"]
+    elif "side" in flex:
+        raise InputError(src, f"{field}.side", f"not used by the {test} test: remove it")
+    if curve is not None and not out["cobb_deg"] < curve["cobb_deg"]:
+        raise InputError(src, f"{field}.cobb_deg", f"expected less than the standing curve.cobb_deg "
+                         f"{curve['cobb_deg']:g} for a correcting test, got {flex['cobb_deg']!r}")
+    if "source" in flex:
+        if not isinstance(flex["source"], str):
+            raise InputError(src, f"{field}.source", f"expected a string, got {flex['source']!r}")
+        out["source"] = flex["source"]
     return out
 
 
@@ -110,6 +156,8 @@ def validate_subject(data, src="<subject>"):
     if not isinstance(sec, list):
         raise InputError(src, "secondary_curves", "expected a list of curves")
     out["secondary_curves"] = [_curve(src, f"secondary_curves[{i}]", c) for i, c in enumerate(sec)]
+    if data.get("flexibility") is not None:
+        out["flexibility"] = _flexibility(src, data["flexibility"], out.get("curve"))
     return out
 
 
@@ -133,6 +181,8 @@ def user_data_yaml(subject, source, units, skin_name, landmarks_name):
             value = int(value)
         data[key] = value
     data["geometry"] = {"skin": skin_name, "landmarks": landmarks_name, "units": units}
+    if isinstance(subject.get("flexibility"), dict):
+        data["flexibility"] = dict(subject["flexibility"])
     head = [f"# Exported by `brace export-subject` (brace-design {__version__}) from {source}.",
             "# User-data form of the subject: skin surface + spine landmarks (docs/user-data.md).",
             "# No curve: it is measured on the landmarks when the file is read back."]

@@ -43,6 +43,7 @@ class Trunk:
     sample_points: np.ndarray = None
     sample_bone: np.ndarray = None
     geometry: dict = None  # user data: the files and what the fit did (/subject/geometry attrs)
+    calibration: dict = None  # per-patient scales (/calibration: names, scales, history, attrs)
 
     @property
     def n_bones(self):
@@ -113,6 +114,9 @@ def write_trunk(f, t: Trunk, dims):
     write_group(f, "joints", {"bone_a": t.joint_bone_a, "bone_b": t.joint_bone_b, "anchor": t.joint_anchor,
                               "frame": t.joint_frame, "k_translation_N_per_m": t.joint_k_translation,
                               "k_rotation_Nm_per_rad": t.joint_k_rotation, "kind": t.joint_kind}, dims)
+    if t.calibration:
+        c = t.calibration
+        write_group(f, "calibration", {k: c[k] for k in ("names", "scales", "history")}, dims, attrs=c["attrs"])
 
 
 def read_trunk(f, dims=None):
@@ -122,6 +126,10 @@ def read_trunk(f, dims=None):
     skin, bones = read_group(f, "skin", dims), read_group(f, "bones", dims)
     spine, tissue = read_group(f, "spine", dims), read_group(f, "tissue", dims)
     joints = read_group(f, "joints", dims)
+    calibration = read_group(f, "calibration", dims, optional=True)
+    if calibration is not None:
+        calibration["names"] = list(calibration["names"])
+        calibration["attrs"] = calibration.pop("attrs")
     return Trunk(
         subject=subject_record(subject["yaml"], subject["attrs"]), subject_yaml=subject["yaml"],
         skin_vertices=skin["vertices"], skin_faces=skin["faces"],
@@ -135,5 +143,5 @@ def read_trunk(f, dims=None):
         joint_frame=joints["frame"], joint_k_translation=joints["k_translation_N_per_m"],
         joint_k_rotation=joints["k_rotation_Nm_per_rad"], joint_kind=list(joints["kind"]),
         sample_points=bones.get("sample_points"), sample_bone=bones.get("sample_bone"),
-        geometry=read_attrs(f, "subject/geometry") or None,
+        geometry=read_attrs(f, "subject/geometry") or None, calibration=calibration,
     )

@@ -74,9 +74,11 @@ def main(ctx, verbose, quiet):
 # each line here is the first line of its command's docstring.
 COMMANDS = {
     "mesh": ("mesh", "Anatomy (synthetic, or fitted to the subject's `geometry:` files) and tissue tet mesh."),
+    "calibrate": ("calibrate", "Fit stiffness scales to the subject's flexibility radiograph."),
     "init-brace": ("init_brace", "Reference brace surface, straps, hinge and design space from a mesh stage file."),
     "simulate": ("simulate", "Static equilibrium: bones, tissue and (if present) the brace at design p."),
     "optimize": ("optimize", "Optimise the brace design p from the initial design, writing the history and optimum."),
+    "uq": ("uq", "Sensitivity and uncertainty of an optimised design: Latin hypercube samples of the scales."),
     "gradcheck": ("gradcheck", "Compare dL/dp (adjoint) with central differences; exit 1 above --tolerance."),
     "report": ("report", "Cohort tables (subjects, cobb, timing) and per-subject figures from optimisation files."),
     "export": ("export", "Export a stage file: trunk to VTU, brace to a watertight STL, brace pressure to VTU."),

@@ -81,6 +81,14 @@ class TissueTerm(TermBase):
                                     project=True, GG=self.GG, Gt=self.cm.Gt)
         return [Blocks(self.Qe, Hb, *UPPER, key=self.plan_key, component_major=True)]
 
+    def set_scale(self, s):
+        """μ and λ of every tet times s, relative to the values the term was built with (W is
+        linear in s: ∂g/∂s = g/s; design/parameters.py)."""
+        if not hasattr(self, "_unscaled"):
+            self._unscaled = (self.mu_e, self.lam_e, self.GG)
+        mu, lam, GG = self._unscaled
+        self.mu_e, self.lam_e, self.GG = mu * s, lam * s, GG * s
+
 
 class JointTerm(TermBase):
     """W_joints: 6-DoF compliant joints; slots pa, pb, ua0..2, ub0..2 carried by the bones."""
@@ -117,6 +125,14 @@ class JointTerm(TermBase):
         if len(self.Qe) == 0:
             return []
         return [Dense(self.Qe, joint_hessian(ev.info["parts"]), "joints")]
+
+    def set_scale(self, s):
+        """Both stiffnesses of joint j times s[j] (s (nj,)), relative to the built values."""
+        if not hasattr(self, "_unscaled"):
+            self._unscaled = (np.asarray(self.kt, float), np.asarray(self.kr, float))
+        kt, kr = self._unscaled
+        s = np.asarray(s, float).reshape((-1,) + (1,) * (kt.ndim - 1))
+        self.kt, self.kr = kt * s, kr * s
 
 
 class LoadTerm(TermBase):
@@ -188,6 +204,13 @@ class ContactTerm(TermBase):
 
     def set_parameters(self, p):
         self.p = np.array(p, float)
+
+    def set_scale(self, s):
+        """k_c times s, relative to the built value (W and the pressure are linear in k_c)."""
+        if not hasattr(self, "_unscaled"):
+            self._unscaled = self.k_c
+        self.k_c = self._unscaled * s
+        self.kappa = self.k_c * self.area
 
     def static_elements(self):
         return [self.tri_q]
@@ -364,6 +387,12 @@ class StrapTerm(TermBase):
 
     def element_hessians(self, ev):
         return self.Qe, ev.info["H_e"]
+
+    def set_scale(self, s):
+        """k times s, relative to the built value (zero rest length: the pre-load scales with k)."""
+        if not hasattr(self, "_unscaled"):
+            self._unscaled = self.k
+        self.k = self._unscaled * s
 
     def tensions(self, Y):
         """k ‖X_left − X_right‖ (N) per strap at quantity values Y."""

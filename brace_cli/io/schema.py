@@ -65,6 +65,12 @@ GROUPS = {
               "gradient": D(F, ("n_design",), optional=True)},
     "optimization": {"history": D(F, ("n_steps", "n_columns")), "columns": D(S, ("n_columns",)),
                      "design": D(F, ("n_design",))},
+    "calibration": {"names": D(S, ("n_scales",)), "scales": D(F, ("n_scales",), finite=True),
+                    "history": D(F, ("n_calibration_evaluations", 3))},
+    "uq": {"names": D(S, ("n_uq_parameters",)), "ranges": D(F, ("n_uq_parameters", 2)),
+           "samples": D(F, ("n_uq_samples", "n_uq_parameters")), "cobb_deg": D(F, ("n_uq_samples",)),
+           "force_N": D(F, ("n_uq_samples",)), "converged": D(B, ("n_uq_samples",)),
+           "dcobb_dtheta_deg": D(F, ("n_uq_parameters",)), "dforce_dtheta_N": D(F, ("n_uq_parameters",))},
 }
 
 # Attributes of the groups above: name -> dtype; required when written and read, except those
@@ -75,6 +81,9 @@ GROUP_ATTRS = {
     "optimization": {"gradient": S, "steps": I, "evaluations": I, "solves": I, "wall_s": F, "converged": B,
                      "message": S, "reason": S, "newton_iterations_total": I, "fd_solve": S, "rejected": I},
 }
+GROUP_ATTRS["calibration"] = {"test": S, "measured_cobb_deg": F, "calibrated_cobb_deg": F, "residual_deg": F,
+                              "factor": F, "iterations": I, "evaluations": I, "input_sha256": S}
+GROUP_ATTRS["uq"] = {"seed": I, "n_samples": I, "distribution": S, "cobb_nominal_deg": F, "force_nominal_N": F}
 OPTIONAL_ATTRS = {"optimization": {"solves", "newton_iterations_total", "fd_solve", "reason", "rejected"}}
 
 

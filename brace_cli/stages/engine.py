@@ -15,6 +15,7 @@ from brace_cli.brace.geometry import brace_points, design_transform
 from brace_cli.brace.pressure import vertex_pressure
 from brace_cli.design.objective import ReducedObjective
 from brace_cli.design.optimization import HISTORY_COLUMNS, DesignProblem, optimize
+from brace_cli.design.parameters import set_scales
 from brace_cli.design.scene import Model
 from brace_cli.design.verification import gradient_check
 from brace_cli.errors import ConfigError, ConvergenceError, DesignError
@@ -43,6 +44,8 @@ def build_model(trunk, brace, cfg, design=None, source="stage"):
                               "(run init-brace first, and keep `brace` in scene.components)")
         check_design(design, brace)
     model = Model(trunk, cfg, brace=brace, design=design, source=source)  # source: for messages
+    if trunk.calibration:  # a calibrated trunk (CAL.h5 and the stages after it): its scales
+        set_scales(model, dict(zip(trunk.calibration["names"], trunk.calibration["scales"])))
     return model
 
 
