@@ -73,14 +73,14 @@ def side_bending_loads(trunk, test_cfg):
 TESTS = {"supine": supine_loads, "side_bending": side_bending_loads}
 
 
-def test_scene_config(cfg, trunk, test):
+def flexibility_scene_config(cfg, trunk, test):
     """The configuration of the test scene `test`: `cfg` without the brace, with its loads."""
     comps = [c for c in cfg["scene"]["components"] if c != "brace"]
     loads = TESTS[test](trunk, cfg["calibration"][test])
     return dict(cfg, scene=dict(cfg["scene"], components=comps, loads=loads))
 
 
-class TestScene:
+class FlexibilityScene:
     """Ψ(θ) of the test scene: the signed Cobb angle between the rest end vertebrae, and its
     derivative by the adjoint. `model`: the scene's design/scene.Model (no brace)."""
 

@@ -5,7 +5,7 @@ import logging
 import math
 import time
 
-from brace_cli.design.calibration import TESTS, TestScene, convex_side, fit, test_scene_config
+from brace_cli.design.calibration import TESTS, FlexibilityScene, convex_side, fit, flexibility_scene_config
 from brace_cli.errors import ConfigError, InputError
 from brace_cli.io.config import dump
 from brace_cli.stages import engine
@@ -53,9 +53,9 @@ def calibrate(stage, test=None, cobb_deg=None, pipeline=None, overrides=None):
     if not (0 < lo < 1 < hi):
         raise ConfigError("pipeline", "calibration.bounds", f"expected 0 < low < 1 < high, got {c['bounds']}")
     trunk = dataclasses.replace(engine.with_material(src.trunk, cfg), calibration=None)
-    model = engine.build_model(trunk, None, test_scene_config(cfg, trunk, test), source=src.name)
+    model = engine.build_model(trunk, None, flexibility_scene_config(cfg, trunk, test), source=src.name)
     try:
-        out = fit(TestScene(model), c["scales"], measured, {}, (lo, hi), c["tolerance_deg"], c["max_iterations"])
+        out = fit(FlexibilityScene(model), c["scales"], measured, {}, (lo, hi), c["tolerance_deg"], c["max_iterations"])
     except ValueError as exc:
         raise ConfigError("pipeline", "calibration.scales", str(exc)) from None
     attrs = {"test": test, "measured_cobb_deg": out["measured_cobb_deg"],
