@@ -3,7 +3,9 @@ both dry runs list their commands for the same settings, and the lists are equal
 absolute paths under the repository relative. Also workflow/compare_tables.py, which the slow
 checks (workflow/check_local.sh, make test-slurm) use to compare results directories."""
 import importlib.util
+import os
 import shlex
+import shutil
 import subprocess
 import sys
 from collections import Counter
@@ -107,3 +109,27 @@ def test_compare_tables_ignores_only_timing_columns(tmp_path):
     (tmp_path / "b" / "cobb.csv").write_text("subject\n")
     _, diffs = ct.compare_dirs(tmp_path / "a", tmp_path / "b")
     assert f"cobb.csv: only in {tmp_path / 'b'}" in diffs
+
+
+def test_chunked_uq_study_gathers_into_the_direct_csv(coarse_pipeline_cli, tmp_path):
+    """The workflow's uq study (rules uq_chunk, uq_gather) on a coarse opt.h5: 5 samples in 2
+    chunks, gathered into one CSV byte-equal to `brace uq --csv` run directly with the seed."""
+    work, results = tmp_path / "work", tmp_path / "results"
+    (work / "S1").mkdir(parents=True)
+    shutil.copy(coarse_pipeline_cli / "opt.h5", work / "S1" / "opt.h5")
+    target = results / "S1_uq.csv"
+    subprocess.run(
+        [sys.executable, "-m", "snakemake", "--cores", "2", "--nolock", "--config", f"work={work}",
+         f"results={results}", "subjects=S1", "uq_subjects=S1", "uq_samples=5", "uq_seed=3", "uq_chunks=2",
+         f"brace={ROOT / BRACE}", "--", str(target)],
+        cwd=ROOT, capture_output=True, text=True, check=True)
+    assert sorted(p.name for p in (work / "S1" / "uq").glob("*.csv")) == ["chunk0.csv", "chunk1.csv"]
+    direct = tmp_path / "direct.csv"
+    # snakemake runs a job with its threads (1) in every BLAS/OpenMP thread variable; the
+    # round-off of a threaded BLAS differs, so the direct run gets the same settings
+    one = dict.fromkeys(("OMP_NUM_THREADS", "GOTO_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
+                         "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS"), "1")
+    subprocess.run([str(ROOT / BRACE), "-q", "uq", str(coarse_pipeline_cli / "opt.h5"), "-o", str(tmp_path / "d.h5"),
+                    "--samples", "5", "--seed", "3", "--csv", str(direct)], check=True, env=os.environ | one)
+    assert target.read_bytes() == direct.read_bytes()
+    assert len(direct.read_text().splitlines()) == 6

@@ -22,3 +22,10 @@ results: results
 # 1: Table 3 against finite differences (opt_fd.h5, fresh solves) and a second Table 3 against
 # warm-started finite differences in <results>/fd_warm/; 0: adjoint only
 fd: 1
+
+# the uncertainty study (`brace uq`, docs/uncertainty.md) of these subjects (blank: none), in
+# uq_chunks jobs gathered into <results>/<id>_uq.csv
+uq_subjects:
+uq_samples: 200
+uq_seed: 0
+uq_chunks: 4
