@@ -131,7 +131,8 @@ def test_final_metrics_are_the_history_last_row(run, which):
         design, state_design = f["optimization/design"][()], f["state/design"][()]
         bounds, gradient = f["brace/design_bounds"][()], f["state/gradient"][()]
     last = dict(zip(cols, h[-1]))
-    assert cols == ["objective", "cobb_deg", "force_N", "gradient_norm", "seconds", "evaluations"]
+    assert cols == ["objective", "cobb_deg", "force_N", "gradient_norm", "seconds", "evaluations",
+                    "projected_gradient"]
     assert len(h) == o["steps"] + 1 and o["steps"] >= 1
     assert last["objective"] == m["objective"] and last["cobb_deg"] == m["cobb_deg"]
     assert last["force_N"] == m["total_force_N"]
@@ -145,9 +146,12 @@ def test_final_metrics_are_the_history_last_row(run, which):
 
 
 def test_history_starts_at_the_initial_design(run):
-    """Row 0 is the equilibrium at /brace/design_initial solved from rest: what `simulate` of
-    brace.h5 gives, exactly (the same solve); both runs start there."""
-    sim = bc.simulate(run["src"] / "brace.h5")
+    """Row 0 is the equilibrium at /brace/design_initial solved from rest to the optimiser's
+    tolerance: what `simulate` of brace.h5 at that tolerance gives, exactly (the same solve); both
+    runs start there."""
+    with h5py.File(run["opt"]) as f:
+        tol = yaml.safe_load(f.attrs["config_yaml"])["optimizer"]["tolerance_N"]
+    sim = bc.simulate(run["src"] / "brace.h5", overrides={"solver.tolerance_N": tol})
     for which in ("opt", "fd"):
         with h5py.File(run[which]) as f:
             h0 = f["optimization/history"][0]
@@ -156,9 +160,6 @@ def test_history_starts_at_the_initial_design(run):
                                          sim.metrics["total_force_N"]), which
 
 
-@pytest.mark.xfail(strict=True, reason="path-dependent contact assignment: the optimiser solves every design from "
-                   "the initial design's equilibrium moved by the first-order prediction, simulate from rest; at the "
-                   "coarse S1 adjoint optimum L 1.1056 (simulate) vs 1.0671 (optimize), force 114.1 vs 101.2 N")
 def test_simulate_at_the_optimum_reproduces_its_metrics(run):
     """The optimum's metrics are those of its design: simulate at /optimization/design gives them
     (to the solver's tolerance: 1e-3 N on forces of ~100 N, 1e-4 relative at most)."""
@@ -213,23 +214,29 @@ def test_spine_figure_draws_the_cobb_angle_it_prints(run, result):
 
 
 def test_pressure_figure_plots_the_stored_pressures(run, result):
+    """The unrolled panel colours the brace vertices by their stored pressure; the title gives
+    the force and the peak recomputed from the skin points (where the contact is integrated) and
+    their contact area."""
     r, _ = result
     fig = fg.pressure_figure(r)
     with h5py.File(run["opt"]) as f:
         force, _ = contact_from_stage(f, yaml.safe_load(f.attrs["config_yaml"]))
-        p, w, q = f["state/brace/pressure_Pa"][()], f["brace/quad_weights"][()], f["brace/quad_points"][()]
-    on = p > 0
-    scatter = fig.axes[0].collections[1]  # the points in contact, coloured by pressure (kPa)
-    assert np.array_equal(np.sort(scatter.get_array()), np.sort(p[on] / 1e3))
-    assert np.allclose(np.sort(scatter.get_offsets()[:, 1]), np.sort(q[on, 1] * 100), rtol=0, atol=1e-12)
+        pv, v = f["state/brace/vertex_pressure_Pa"][()], f["brace/vertices"][()]
+        ps, area = f["state/contact/pressure_Pa"][()], f["state/contact/area_m2"][()]
+    on = pv > 0
+    assert on.any() and (~on).any()
+    scatter = fig.axes[0].collections[1]  # the vertices under pressure, coloured by it (kPa)
+    assert np.array_equal(np.sort(scatter.get_array()), np.sort(pv[on] / 1e3))
+    assert np.allclose(np.sort(scatter.get_offsets()[:, 1]), np.sort(v[on, 1] * 100), rtol=0, atol=1e-12)
     assert len(fig.axes[0].collections[0].get_offsets()) == np.count_nonzero(~on)
     title = fig._suptitle.get_text()
     numbers = re.search(r"total force (\d+) N, peak ([\d.]+) kPa, contact area (\d+) cm²", title)
     assert numbers, title
-    assert int(numbers[1]) == round(force) and float(numbers[2]) == round(p.max() / 1e3, 1)
-    assert int(numbers[3]) == round(w[on].sum() * 1e4)
+    assert int(numbers[1]) == round(force) and float(numbers[2]) == round(ps.max() / 1e3, 1)
+    assert int(numbers[3]) == round(area[ps > 0].sum() * 1e4)
+    assert pv.max() <= ps.max()  # the vertex map is a local mean of the skin points' pressures
     cbar = fig.axes[-1]
-    assert cbar.get_ylim() == pytest.approx((0.0, p.max() / 1e3))
+    assert cbar.get_ylim() == pytest.approx((0.0, pv.max() / 1e3))
 
 
 def test_convergence_figure_draws_the_history(run, result):

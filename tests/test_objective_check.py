@@ -1,7 +1,7 @@
 """The numbers a stage file reports, recomputed here from what it stores by a few independent
 lines (not by the code that wrote them): the Cobb angle and its end vertebrae from the bone
 rotations and endplate directions, λ from the rule of docs/objective.md and the stored
-configuration, the total force and W_contact from the stored pressures and quadrature weights,
+configuration, the total force and W_contact from the skin points' stored areas, windows and pressures,
 and L = (Ψ/Ψ0)² + λ·2k_c·W_contact; and the stored adjoint gradient against central
 differences of full solves (`bc.gradcheck`).
 
@@ -23,15 +23,18 @@ ANGLE_ATOL_DEG = 1e-12
 
 
 def contact_from_stage(f, cfg):
-    r"""(total force F in N, W_contact in J) from the stored contact pressures and weights.
+    r"""(total force F in N, W_contact in J) from the stored skin points' areas, windows and
+    pressures.
 
-    The one place that knows how the contact is stored (docs/hdf5.md): pressure p_k per
-    quadrature point (`/state/brace/pressure_Pa`), weight w_k in m² (`/brace/quad_weights`).
-    F = Σ_k w_k p_k.
+    The one place that knows how the contact is stored (docs/hdf5.md): per skin point k its
+    area a_k (`/state/contact/area_m2`), and per half h its window w_kh and penalty pressure
+    p_kh = −k_c ψ'(φ_kh) (`/state/contact/half_window`, `/state/contact/half_pressure_Pa`).
+    F = Σ_k a_k Σ_h w_kh p_kh, which must also be Σ_k a_k P_k with the stored total
+    P_k = `/state/contact/pressure_Pa`.
 
-    W_contact = Σ_k k_c w_k ψ(φ_k), with the C² penalty of the contact energy (`penalty` in
-    brace_cli/mechanics/energies/contact.py, smoothing δ = `contact.smoothing_m`) and
-    p = −k_c ψ'(φ). Inverting p(φ) on each branch:
+    W_contact = Σ_k k_c a_k Σ_h w_kh ψ(φ_kh), with the C² penalty of the contact energy
+    (`penalty` in brace_cli/mechanics/energies/gap_contact.py, smoothing δ =
+    `contact.smoothing_m`). Inverting p(φ) on each branch:
 
     * φ < −δ: ψ' = φ + δ/2, so p = −k_c (φ + δ/2) ≥ k_c δ/2 and
       ψ = ½ (φ + δ/2)² + δ²/24 = ½ (p/k_c)² + δ²/24;
@@ -40,11 +43,16 @@ def contact_from_stage(f, cfg):
     * the branches meet at p = k_c δ/2 with ψ = δ²/6 on both (δ²/8 + δ²/24 = δ³/(6δ));
       δ = 0 leaves ψ = ½ (p/k_c)²; a point without contact has p = 0 and ψ = 0.
 
-    Hence L_contact = 2 k_c W_contact = Σ w (p² + k_c² δ²/12) over the quadratic branch, plus the
-    ramp's share: ∫ p² dS up to the smoothing, as docs/objective.md says.
+    Hence L_contact = 2 k_c W_contact = Σ a w (p² + k_c² δ²/12) over the quadratic branch, plus
+    the ramp's share: ∫ p² dS up to the smoothing and the rims, as docs/objective.md says.
     """
-    p = np.asarray(f["state/brace/pressure_Pa"][()], float)
-    w = np.asarray(f["brace/quad_weights"][()], float)
+    a = np.asarray(f["state/contact/area_m2"][()], float)
+    w = np.asarray(f["state/contact/half_window"][()], float)
+    p = np.asarray(f["state/contact/half_pressure_Pa"][()], float)
+    total = np.asarray(f["state/contact/pressure_Pa"][()], float)
+    assert w.shape == p.shape == (len(a), 2)
+    np.testing.assert_allclose(total, np.sum(w * p, axis=1), rtol=1e-13, atol=0)
+    np.testing.assert_allclose(f["state/contact/window"][()], w.sum(1), rtol=1e-13, atol=0)
     k_c = float(cfg["contact"]["k_contact_N_per_m3"])
     delta = float(cfg["contact"]["smoothing_m"])
     u = p / k_c  # −ψ'(φ), metres
@@ -54,7 +62,7 @@ def contact_from_stage(f, cfg):
                        np.sqrt(2 * delta * np.where(quadratic, 0.0, u)) ** 3 / (6 * delta))
     else:
         psi = 0.5 * u ** 2
-    return float(np.sum(w * p)), float(np.sum(k_c * w * psi))
+    return float(np.sum(a * total)), float(np.sum(k_c * a[:, None] * w * psi))
 
 
 def cobb_from_bones(rotations, endplate_sup, endplate_inf):

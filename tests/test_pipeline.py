@@ -92,7 +92,7 @@ def test_optimize_writes_history_and_lowers_objective(work):
         assert [c.decode() if isinstance(c, bytes) else c for c in f["optimization/columns"][()]][0] == "objective"
         steps, m = int(f["optimization"].attrs["steps"]), dict(f["metrics"].attrs)
         design, bounds = f["optimization/design"][()], f["brace/design_bounds"][()]
-    assert h.shape[1] == 6 and len(h) >= 2
+    assert h.shape[1] == 7 and len(h) >= 2
     assert h[-1, 0] < h[0, 0]
     assert 1 <= steps <= 3 and len(h) == steps + 1
     assert np.all(np.diff(h[:, 0]) < 0), h[:, 0]
@@ -197,9 +197,9 @@ def test_hdf5_doc_check_sees_both_directions(coarse_pipeline_cli, tmp_path):
     with h5py.File(bad, "r+") as f:
         f["metrics"].attrs["total_force"] = f["metrics"].attrs["total_force_N"]
         del f["metrics"].attrs["total_force_N"]
-        del f["brace/quad_weights"]
+        del f["state/contact/area_m2"]
     missing, undocumented = schema_problems([bad])
-    assert missing == ["/brace/quad_weights in opt.h5 (opt)", "/metrics/@total_force_N in opt.h5 (opt)"]
+    assert missing == ["/metrics/@total_force_N in opt.h5 (opt)", "/state/contact/area_m2 in opt.h5 (opt)"]
     assert undocumented == ["/metrics/@total_force in opt.h5 (opt)"]
 
 

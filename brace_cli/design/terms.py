@@ -325,19 +325,20 @@ class ContactTerm(TermBase):
     def record(self, ev):
         """The skin points of evaluation `ev`: positions x (nq,3), areas a (nq,) m², window
         Σ_halves w (nq,) and the pressure they carry, Σ_halves w p (nq,) Pa (so F = Σ_k a_k p_k);
-        and per half (ℓ (n,3), w p (n,), a (n,)) of its points with w > 0, for the pressure on the
+        the same per half (nq, 2: left, right), w and the penalty pressure p = −k_c ψ'(φ) (0 where
+        φ ≥ 0 or w = 0); and per half (ℓ (n,3), w p (n,), a (n,)) of its points with w > 0, for the pressure on the
         brace (brace/pressure.py)."""
         geo = ev.info["geo"]
         nq = len(self.kappa)
-        window, pressure, per_half = np.zeros(nq), np.zeros(nq), []
+        half_window, half_pressure, per_half = np.zeros((nq, 2)), np.zeros((nq, 2)), []
         for b, (r, (i, _, w)) in enumerate(zip(ev.info["halves"], self._fields(geo, 0, False, active_only=False))):
-            window[i] += w.v
-            wp = np.zeros(nq)
-            wp[r["active"]] = r["w"] * r["pressure"][r["active"]]
-            pressure += wp
+            half_window[i, b] = w.v
+            half_pressure[r["active"], b] = r["pressure"][r["active"]]
+            wp = half_window[:, b] * half_pressure[:, b]
             per_half.append((geo["ell"][b * nq + i], wp[i], self.area[i]))
-        return {"points": geo["x"], "area_m2": self.area, "window": window, "pressure_Pa": pressure,
-                "halves": per_half}
+        return {"points": geo["x"], "area_m2": self.area, "window": half_window.sum(1),
+                "pressure_Pa": np.einsum("kh,kh->k", half_window, half_pressure),
+                "half_window": half_window, "half_pressure_Pa": half_pressure, "halves": per_half}
 
 
 class StrapTerm(TermBase):

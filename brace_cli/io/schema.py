@@ -62,6 +62,8 @@ GROUPS = {
               "contact/area_m2": D(F, ("n_contact_points",), optional=True),
               "contact/window": D(F, ("n_contact_points",), optional=True),
               "contact/pressure_Pa": D(F, ("n_contact_points",), optional=True),
+              "contact/half_window": D(F, ("n_contact_points", 2), optional=True),
+              "contact/half_pressure_Pa": D(F, ("n_contact_points", 2), optional=True),
               "gradient": D(F, ("n_design",), optional=True)},
     "optimization": {"history": D(F, ("n_steps", "n_columns")), "columns": D(S, ("n_columns",)),
                      "design": D(F, ("n_design",))},

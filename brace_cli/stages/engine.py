@@ -64,7 +64,8 @@ def state_record(model, state, contact=None, gradient=None):
         out.update({"design": bm.p, "brace/vertices": brace_points(state.q, d, geo["half"], bm.hinge),
                     "brace/dofs": state.q})
     if model.with_brace and contact is not None:
-        out.update({f"contact/{k}": contact[k] for k in ("points", "area_m2", "window", "pressure_Pa")})
+        out.update({f"contact/{k}": contact[k] for k in ("points", "area_m2", "window", "pressure_Pa",
+                                                          "half_window", "half_pressure_Pa")})
         c = model.contact
         out["brace/vertex_pressure_Pa"] = vertex_pressure(c.surface, c.interp, c.p, model.brace["vertices"],
                                                           model.brace["half"], contact["halves"])
