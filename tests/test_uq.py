@@ -2,6 +2,8 @@
 central differences, reproducibility for any number of processes, the first-order prediction
 for narrow ranges, the CSV, the figure and the cohort report's intervals."""
 import csv
+import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -9,7 +11,8 @@ import pytest
 import brace_cli as bc
 from brace_cli.design.parameters import PARAMETERS
 from brace_cli.design.uncertainty import latin_hypercube, moments
-from brace_cli.report.uq import read_uq, uq_figure, uq_intervals
+from brace_cli.report.uq import read_uq, uq_intervals
+from brace_cli.report.uq_figure import uq_figure
 from brace_cli.stages.objects import stage_config
 from brace_cli.stages.uq import _setup, _solve, nominal_sensitivities, write_csv
 
@@ -103,7 +106,22 @@ def test_csv_figure_and_report_intervals(opt, tmp_path):
     assert [float(r["cobb_deg"]) for r in rows] == list(out.uq["cobb_deg"])
     uq_figure(tmp_path / "uq.png", out.uq, "S1")
     assert (tmp_path / "uq.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    iv = uq_intervals(tmp_path, ["S1", "S2"])
+    (tmp_path / "S2").mkdir()
+    iv = uq_intervals([tmp_path / "S1" / "opt.h5", tmp_path / "S2" / "opt.h5"])
     assert list(iv) == ["S1"]
     lo, hi = iv["S1"][:2]
     assert lo <= float(np.median(out.uq["cobb_deg"])) <= hi
+
+
+def test_cohort_report_writes_the_intervals_when_uq_files_exist(opt, tmp_path):
+    """`brace report` on opt files: uq_intervals.csv only when WORK/ID/uq.h5 exists beside one."""
+    d = tmp_path / "work" / "S1"
+    d.mkdir(parents=True)
+    shutil.copy(opt, d / "opt.h5")
+    written = bc.build_report([d / "opt.h5"], tmp_path / "r0", figures=False)
+    assert not any(Path(p).name == "uq_intervals.csv" for p in written)
+    bc.uq(d / "opt.h5", samples=3, seed=0).save(d / "uq.h5")
+    written = bc.build_report([d / "opt.h5"], tmp_path / "r1", figures=False)
+    rows = list(csv.DictReader(open(tmp_path / "r1" / "uq_intervals.csv")))
+    assert [r["subject"] for r in rows] == ["S1"]
+    assert float(rows[0]["cobb_p05_deg"]) <= float(rows[0]["cobb_p95_deg"])

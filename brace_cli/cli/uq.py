@@ -35,5 +35,5 @@ def command(input_file, output, samples, seed, jobs, chunk, csv_path, figure, pi
     if csv_path:
         write_csv(csv_path, out.uq)
     if figure:
-        from brace_cli.report.uq import uq_figure  # noqa: PLC0415  (matplotlib: only when a figure is asked for)
+        from brace_cli.report.uq_figure import uq_figure  # noqa: PLC0415  (matplotlib: 1.0 s measured, only with --figure)
         uq_figure(figure, out.uq, out.trunk.subject["id"])

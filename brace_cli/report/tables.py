@@ -34,6 +34,7 @@ from brace_cli.errors import InputError
 from brace_cli.io.atomic import atomic_path
 from brace_cli.io.failure import read_failure, record_path
 from brace_cli.io.stagefile import open_stage, read
+from brace_cli.report.uq import uq_intervals, write_intervals
 
 log = logging.getLogger("brace.report")
 
@@ -482,6 +483,9 @@ def build_report(paths, outdir, fd_suffix="_fd", figures=True, dpi=110):
     written = []
     for t in tables + ([failed] if failed.rows else []):
         written += write_table(t, outdir)
+    intervals = uq_intervals(paths)  # the uncertainty studies beside the opt files, if any
+    if intervals:
+        written.append(write_intervals(outdir / "uq_intervals.csv", intervals))
     done = [(r, rf if rf is None or not rf.failed else None) for r, rf in cohort if not r.failed]
     if figures and done:
         from brace_cli.report import figures as fg  # noqa: PLC0415 (matplotlib: 0.5 s, not for --no-figures)
