@@ -2,6 +2,7 @@
 differences of full equilibria, recovery of known scales from a synthetic radiograph, the
 CAL.h5 chain (/calibration carried and applied downstream)."""
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +14,7 @@ from brace_cli.mechanics.layout import State
 from brace_cli.stages.engine import build_model, with_material
 from brace_cli.stages.objects import stage_config
 
+ROOT = Path(__file__).resolve().parent.parent
 TRUNK = ("tissue", "joints_intervertebral", "joints_costal")
 
 
@@ -86,3 +88,16 @@ def test_set_scales_multiplies_the_terms(coarse_s1):
         assert e2[term] == pytest.approx(1.7 * e1[term], rel=1e-12), term
     assert e2["reg"] == e1["reg"]
     assert not math.isnan(e2["contact"])
+
+
+def test_side_bending_pipeline_is_the_calibration_scene(coarse_s1, tmp_path):
+    """pipelines/bending_side.yaml through `simulate` gives the calibration scene's equilibrium
+    at θ = 1 (S1 is convex right: +7.5 N·m)."""
+    sc = scene(coarse_s1 / "mesh.h5")
+    state = sc.solve({})
+    sim = bc.simulate(coarse_s1 / "mesh.h5", pipeline=ROOT / "pipelines/bending_side.yaml",
+                      overrides={"solver.tolerance_N": 1e-10})
+    assert np.allclose(sim.state["bones/rotation"], state.R, atol=1e-7)
+    # between the standing end vertebrae the curve is corrected (the free-end Cobb of
+    # /metrics measures the largest tilt pair, here the bend of the whole trunk)
+    assert sc.cobb({})[0] < 0.7 * sim.metrics["cobb_rest_deg"] < sim.metrics["cobb_deg"]
