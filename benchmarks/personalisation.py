@@ -28,7 +28,7 @@ def main(mesh):
             print(f"gradient {test:12s} {n:22s} adjoint {g[k]: .8f}  central {fd: .8f}  rel {rel:.1e}")
     sc = FlexibilityScene(build_model(tr, None, flexibility_scene_config(cfg, tr, "side_bending")))
     for scales, truth in ((TRUNK, 0.6), (("joints_intervertebral",), 0.6), (TRUNK, 1.8)):
-        radiograph = sc.cobb(dict.fromkeys(scales, truth))[0]
+        radiograph = sc.cobb(dict.fromkeys(TRUNK, 1.0) | dict.fromkeys(scales, truth))[0]
         t0 = time.perf_counter()
         cal = bc.calibrate(mesh, test="side_bending", cobb_deg=radiograph,
                            overrides={"calibration.scales": list(scales)})

@@ -141,7 +141,7 @@ calibration:
     trunk_T1_L5_mass_fraction: 0.355   # thorax 0.216 + abdomen 0.139 (same table), spread over T1..L5
     gravity_m_per_s2: 9.81
   side_bending:                # a pure lateral moment on T1 toward the convex side, pelvis fixed
-    moment_Nm: 7.5                     # the in-vitro moment that reproduces in-vivo ranges of motion (Wilke 1998)
+    lateral_moment_Nm: 7.5             # the in-vitro moment that reproduces in-vivo ranges of motion (Wilke 1998)
   scales: [tissue, joints_intervertebral, joints_costal]  # fitted as one common factor (the identifiable combination)
   bounds: [0.05, 20.0]                 # of that factor
   tolerance_deg: 0.01                  # |calibrated - measured| accepted

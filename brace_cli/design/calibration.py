@@ -4,7 +4,7 @@ The model's rest shape is the standing radiograph's and carries no load. The tes
 (docs/personalisation.md; the pelvis fixed as in every scene, no brace):
 
 * `side_bending`: the patient bends toward the convex side; a pure lateral moment on T1
-  (`calibration.side_bending.moment_Nm`, 7.5 N·m: the moment whose in-vitro ranges of motion
+  (`calibration.side_bending.lateral_moment_Nm`, 7.5 N·m: the moment whose in-vitro ranges of motion
   match in-vivo ones, the moment the model's joints are fitted at), signed so that it bends the
   trunk toward the convex side.
 * `supine`: lying down removes the standing gravity, which the rest shape already contains; to
@@ -66,7 +66,7 @@ def convex_side(trunk):
 def side_bending_loads(trunk, test_cfg):
     """The side-bending scene's load: a pure moment about z (anterior) on T1 toward the convex
     side (+M_z bends the top toward −x, the patient's right)."""
-    m = float(test_cfg["moment_Nm"]) * (1.0 if convex_side(trunk) == "right" else -1.0)
+    m = float(test_cfg["lateral_moment_Nm"]) * (1.0 if convex_side(trunk) == "right" else -1.0)
     return [{"bone": "T1", "force_N": [0.0, 0.0, 0.0], "moment_Nm": [0.0, 0.0, m]}]
 
 

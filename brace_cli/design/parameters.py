@@ -26,8 +26,7 @@ from brace_cli.mechanics.newton import CholmodNotPositiveDefiniteError, Factoriz
 from brace_cli.mechanics.sparse import sum_rows
 
 PARAMETERS = ("tissue", "joints_intervertebral", "joints_costal", "contact", "strap")
-TERM_OF = {"tissue": "tissue", "joints_intervertebral": "joints", "joints_costal": "joints",
-           "contact": "contact", "strap": "strap"}
+TERM_OF = dict(zip(PARAMETERS, ("tissue", "joints", "joints", "contact", "strap")))  # the scaled term
 INTERVERTEBRAL_KINDS = ("intervertebral", "lumbosacral")
 
 
