@@ -2,6 +2,8 @@
 differences of full equilibria, recovery of known scales from a synthetic radiograph, the
 CAL.h5 chain (/calibration carried and applied downstream)."""
 import math
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +12,7 @@ import pytest
 import brace_cli as bc
 from brace_cli.design.calibration import FlexibilityScene, flexibility_scene_config
 from brace_cli.design.parameters import PARAMETERS, set_scales
+from brace_cli.errors import ConfigError, ConvergenceError, InputError
 from brace_cli.mechanics.layout import State
 from brace_cli.stages.engine import build_model, with_material
 from brace_cli.stages.objects import stage_config
@@ -101,3 +104,28 @@ def test_side_bending_pipeline_is_the_calibration_scene(coarse_s1, tmp_path):
     # between the standing end vertebrae the curve is corrected (the free-end Cobb of
     # /metrics measures the largest tilt pair, here the bend of the whole trunk)
     assert sc.cobb({})[0] < 0.7 * sim.metrics["cobb_rest_deg"] < sim.metrics["cobb_deg"]
+
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "brace_cli.cli", *map(str, args)], capture_output=True, text=True)
+
+
+def test_calibrate_cli_uses_the_subject_file_and_fails_in_one_line(coarse_s1, tmp_path):
+    """`brace calibrate MESH -o CAL` reads the subject's flexibility: (S1: side bending 15.6°);
+    bad requests are one-line errors with their exit codes and no file."""
+    mesh = coarse_s1 / "mesh.h5"
+    r = run_cli("-q", "calibrate", mesh, "-o", tmp_path / "cal.h5")
+    assert r.returncode == 0, r.stderr
+    a = bc.load(tmp_path / "cal.h5").trunk.calibration["attrs"]
+    assert a["test"] == "side_bending" and a["measured_cobb_deg"] == 15.6
+    assert abs(a["calibrated_cobb_deg"] - 15.6) <= 0.01
+    cases = [(("--test", "fulcrum_bending"), InputError.exit_code, "flexibility.test"),
+             (("--cobb", 40), InputError.exit_code, "less than the standing"),
+             (("--cobb", -80), ConvergenceError.exit_code, "calibration:"),
+             (("--set", "calibration.scales=[bones]"), ConfigError.exit_code, "unknown parameter 'bones'")]
+    for args, code, text in cases:
+        out = tmp_path / "bad.h5"
+        r = run_cli("calibrate", mesh, "-o", out, *args)
+        lines = r.stderr.strip().splitlines()
+        assert r.returncode == code and len(lines) == 1 and text in lines[0], (args, r.stderr)
+        assert "Traceback" not in r.stderr and not out.exists()

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from brace_cli.anatomy.subject import validate_subject
+from brace_cli.anatomy.subject import user_data_yaml, validate_subject
 from brace_cli.errors import InputError
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -63,3 +63,15 @@ def test_bad_flexibility_cli_one_line_no_traceback(tmp_path, flex, field, text):
     assert len(lines) == 1 and field in lines[0] and text in lines[0], r.stderr
     assert "Traceback" not in r.stderr
     assert not (tmp_path / "m.h5").exists()
+
+
+def test_user_data_subjects_take_it_and_export_keeps_it(tmp_path):
+    """A user-data subject (no curve) takes flexibility: (its side and angle are checked by
+    `brace calibrate` against the measured curve); export-subject writes it back out."""
+    data = {"id": "U1", "height_cm": 160, "geometry": {"skin": "skin.stl", "landmarks": "lm.csv"},
+            "flexibility": {"test": "side_bending", "cobb_deg": 12.0, "side": "left"}}
+    s = validate_subject(data, str(tmp_path / "u.yaml"))
+    assert s["flexibility"] == {"test": "side_bending", "cobb_deg": 12.0, "side": "left"}
+    text = user_data_yaml(s, "opt.h5", "m", "skin.stl", "lm.csv")
+    back = validate_subject(yaml.safe_load(text), str(tmp_path / "u.yaml"))
+    assert back["flexibility"] == s["flexibility"]

@@ -144,7 +144,11 @@ def fit(scene, names, measured_deg, base, bounds, tol_deg, max_iterations):
         key = float(u[0])
         if key not in cache:
             c = math.exp(key)
-            psi, g = scene.cobb({n: c * base[n] for n in names}, names, gradient=True)
+            try:
+                psi, g = scene.cobb({n: c * base[n] for n in names}, names, gradient=True)
+            except ConvergenceError as exc:
+                raise ConvergenceError(f"calibration: no equilibrium of the test scene at the factor c = {c:.4g} "
+                                       f"(toward {measured_deg:g} deg; {exc})") from None
             dpsi_dc = float(sum(g[k] * base[n] for k, n in enumerate(names)))
             cache[key] = (psi, dpsi_dc)
             history.append((c, psi, dpsi_dc))
