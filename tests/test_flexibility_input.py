@@ -32,11 +32,10 @@ def test_overcorrection_is_allowed_for_bending():
 
 
 BAD = [
-    ({"test": "side_bending", "cobb_deg": 31.0, "side": "right"}, "flexibility.cobb_deg", "less than the standing"),
     ({"test": "supine", "cobb_deg": -2.0}, "flexibility.cobb_deg", ">= 0"),
     ({"test": "traction", "cobb_deg": 10.0}, "flexibility.test", "supine|side_bending|fulcrum_bending"),
     ({"test": "side_bending", "cobb_deg": 10.0}, "flexibility.side", "required key is missing"),
-    ({"test": "fulcrum_bending", "cobb_deg": 10.0, "side": "left"}, "flexibility.side", "convex side right"),
+    ({"test": "fulcrum_bending", "cobb_deg": 10.0, "side": "up"}, "flexibility.side", "right|left"),
     ({"test": "supine", "cobb_deg": "ten"}, "flexibility.cobb_deg", "expected a number"),
     ({"test": "supine"}, "flexibility.cobb_deg", "required key is missing"),
     ({"test": "supine", "cobb_deg": 10.0, "angle": 3}, "flexibility.angle", "unknown key"),
@@ -52,7 +51,7 @@ def test_bad_flexibility_names_the_field(flex, field, text):
     assert "subj.yaml" in msg and field in msg and text in msg and "\n" not in msg
 
 
-@pytest.mark.parametrize("flex,field,text", [BAD[0], BAD[2], BAD[3]])
+@pytest.mark.parametrize("flex,field,text", [BAD[0], BAD[1], BAD[2]])
 def test_bad_flexibility_cli_one_line_no_traceback(tmp_path, flex, field, text):
     p = tmp_path / "bad.yaml"
     p.write_text(yaml.safe_dump(with_flex(flex)))
@@ -75,3 +74,23 @@ def test_user_data_subjects_take_it_and_export_keeps_it(tmp_path):
     text = user_data_yaml(s, "opt.h5", "m", "skin.stl", "lm.csv")
     back = validate_subject(yaml.safe_load(text), str(tmp_path / "u.yaml"))
     assert back["flexibility"] == s["flexibility"]
+
+
+@pytest.mark.parametrize("flex,text", [
+    ({"test": "side_bending", "cobb_deg": 31.0, "side": "right"}, "expected less than the standing Cobb angle"),
+    ({"test": "side_bending", "cobb_deg": 10.0, "side": "left"}, "expected the convex side right"),
+])
+def test_flexibility_against_the_measured_curve_at_calibrate(tmp_path, flex, text):
+    """A bending angle not below the standing one, or a bend toward the concave side: the mesh
+    is made, `brace calibrate` refuses in one line (exit 2), naming the field; no CAL file."""
+    p = tmp_path / "S1.yaml"
+    p.write_text(yaml.safe_dump(with_flex(flex)))
+    cli = [sys.executable, "-m", "brace_cli.cli"]
+    subprocess.run([*cli, "-q", "mesh", str(p), "-o", str(tmp_path / "m.h5"), "--pipeline",
+                    str(ROOT / "pipelines/coarse.yaml")], check=True)
+    r = subprocess.run([*cli, "calibrate", str(tmp_path / "m.h5"), "-o", str(tmp_path / "c.h5")],
+                       capture_output=True, text=True)
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == InputError.exit_code and len(lines) == 1, r.stderr
+    assert "m.h5" in lines[0] and "flexibility." in lines[0] and text in lines[0]
+    assert "Traceback" not in r.stderr and not (tmp_path / "c.h5").exists()

@@ -58,12 +58,13 @@ def _curve(src, field, curve):
     return out
 
 
-def _flexibility(src, flex, curve):
+def _flexibility(src, flex):
     """The `flexibility:` section: the test, the Cobb angle measured on its radiograph (signed:
     negative = the curve reversed, which bending tests often do), the side bent toward (or lain
     on, over the fulcrum) for the sided tests, an optional source. All three tests correct the
-    curve, so the angle must be below the standing one (checked here when the file gives the
-    curve, by `brace calibrate` against the measured one otherwise)."""
+    curve, so the angle must be below the standing one and the side must be the convex one:
+    `brace calibrate` checks both against the curve measured on the mesh (the same check for
+    synthetic and user-data subjects, and a subject file edited elsewhere stays readable)."""
     field = "flexibility"
     if not isinstance(flex, dict):
         raise InputError(src, field, "expected a mapping with keys test, cobb_deg, side (sided tests), source")
@@ -85,15 +86,9 @@ def _flexibility(src, flex, curve):
             raise InputError(src, f"{field}.side", f"required key is missing (the side of the {test} test: right|left)")
         if flex["side"] not in ("right", "left"):
             raise InputError(src, f"{field}.side", f"expected right|left, got {flex['side']!r}")
-        if curve is not None and flex["side"] != curve["convex_side"]:
-            raise InputError(src, f"{field}.side", f"expected the convex side {curve['convex_side']} (the correcting "
-                             f"bend), got {flex['side']!r}")
         out["side"] = flex["side"]
     elif "side" in flex:
         raise InputError(src, f"{field}.side", f"not used by the {test} test: remove it")
-    if curve is not None and not out["cobb_deg"] < curve["cobb_deg"]:
-        raise InputError(src, f"{field}.cobb_deg", f"expected less than the standing curve.cobb_deg "
-                         f"{curve['cobb_deg']:g} for a correcting test, got {flex['cobb_deg']!r}")
     if "source" in flex:
         if not isinstance(flex["source"], str):
             raise InputError(src, f"{field}.source", f"expected a string, got {flex['source']!r}")
@@ -157,7 +152,7 @@ def validate_subject(data, src="<subject>"):
         raise InputError(src, "secondary_curves", "expected a list of curves")
     out["secondary_curves"] = [_curve(src, f"secondary_curves[{i}]", c) for i, c in enumerate(sec)]
     if data.get("flexibility") is not None:
-        out["flexibility"] = _flexibility(src, data["flexibility"], out.get("curve"))
+        out["flexibility"] = _flexibility(src, data["flexibility"])
     return out
 
 
