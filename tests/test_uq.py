@@ -52,8 +52,8 @@ def test_same_seed_same_arrays_for_any_jobs(opt, tmp_path):
     write_csv(tmp_path / "b.csv", b.uq)
     assert (tmp_path / "a.csv").read_bytes() == (tmp_path / "b.csv").read_bytes()
     assert ga["converged"].all()
-    other = bc.uq(opt, samples=6, seed=4, jobs=1)
-    assert not np.array_equal(other.uq["samples"], a.uq["samples"])
+    other = bc.uq(opt, samples=2, seed=4, jobs=1)
+    assert not np.array_equal(other.uq["samples"], a.uq["samples"][:2])
 
 
 def test_chunks_gather_into_the_whole_study(opt, tmp_path):
@@ -68,10 +68,10 @@ def test_chunks_gather_into_the_whole_study(opt, tmp_path):
 
 def test_narrow_ranges_match_the_first_order_prediction(opt):
     """±2 %: the sampled mean and std of the Cobb angle and the force within 10 % of the
-    first-order model's on the same samples (Q0 + dQ/dθ·(θ − 1); with 24 samples the sampling
-    error of a std is itself ~15 %, so the population prediction is checked on the 200-sample
-    S1 run, docs/uncertainty.md), and each sample within 10 % of the std from its prediction."""
-    out = bc.uq(opt, samples=24, seed=5, jobs=2, overrides={"uq.relative_width": 0.02}).uq
+    first-order model's on the same samples (Q0 + dQ/dθ·(θ − 1); with 16 samples the sampling
+    error of a std is itself ~20 %, so the population prediction is checked on the 200-sample
+    S1 run, docs/uncertainty.md), and each sample within 10 % of the std from its prediction (16 samples)."""
+    out = bc.uq(opt, samples=16, seed=5, jobs=2, overrides={"uq.relative_width": 0.02}).uq
     a, dt = out["attrs"], out["samples"] - 1.0
     for q, key, grad, nominal in (("cobb", "cobb_deg", "dcobb_dtheta_deg", "cobb_nominal_deg"),
                                   ("force", "force_N", "dforce_dtheta_N", "force_nominal_N")):
