@@ -19,6 +19,11 @@ from brace_cli.validation import flexibility as fx
 
 ROOT = Path(__file__).resolve().parent.parent
 AXES = [("lateral_bending", "LB"), ("flexion_extension", "FE"), ("axial_rotation", "AR")]
+# ROM with / without the rib cage of whole T1-T12 specimens: Liebsch et al. 2017 (±2 N·m, without
+# the anterior rib cage: +52.2 % FE, +42.0 % LB, +94.4 % AR), Mannen et al. 2018 (±5 N·m, +63.0 %,
+# +63.5 %, +58.8 %)
+RIB_CAGE_RATIO = {"lateral_bending": (1 / 1.420, 1 / 1.635), "flexion_extension": (1 / 1.522, 1 / 1.630),
+                  "axial_rotation": (1 / 1.944, 1 / 1.588)}
 SEGS = [f"{u}-{l}" for u, l in fx.THORACIC_SEGMENTS]
 
 
@@ -60,10 +65,16 @@ def tables(res, lat):
         for name, a, b, c, d in rows:
             tname = name.strip("*").replace(" mean", "")
             out.append(f"| {name} | {target(ax, tname)} | {a:.2f} | {b:.2f} | {c:.2f} | {d:.2f} | {d / b:.2f} |")
+        t = {k: sp[k]["thoracic"] for k in fx.SCENES}
+        lo, hi = sorted(RIB_CAGE_RATIO[ax])
+        out.append(f"| **T1 against T12** | ratio {lo:.2f}–{hi:.2f} | – | {t['spine']:.2f} | "
+                   f"{t['costovertebral']:.2f} | {t['ribcage']:.2f} | {t['ribcage'] / t['spine']:.3f} |")
     out.append("\nIn vitro: Wilke et al. 2017 (segments with costovertebral joints and rib stumps: the spine "
-               "columns). Rib cage / spine, target 0.6–0.75 in every plane: Liebsch et al. 2017 (±2 N·m, "
-               "intact vs. without the anterior rib cage) 0.70 LB, 0.66 FE, 0.51 AR; Mannen et al. 2018 "
-               "(±5 N·m, 400 N follower load) 0.61, 0.61, 0.63.\n")
+               "columns). Rib cage / spine, target 0.6–0.75 in every plane for the T1–T7 and T7–T12 means, and "
+               "T1 against T12 (the whole thoracic spine; the specimen's rotation of T1 relative to T12 about the "
+               "loaded world axis) between Liebsch et al. 2017 (±2 N·m, intact vs. without the anterior rib cage: "
+               "0.70 LB, 0.66 FE, 0.51 AR) and Mannen et al. 2018 (±5 N·m, 400 N follower load: 0.61, 0.61, "
+               "0.63).\n")
     out.append("**Lateral loads, pelvis fixed, everything else free** (S1, rest Cobb 28.9° T5–T12)\n")
     out.append("| scene | 3-point 50 N (T8 +x, T4 and L1 −25 N): Cobb [deg] | ΔCobb | T8 Δx [mm] "
                "| single 50 N at T8: T8 Δx [mm] | joint energy share (3-point) "

@@ -316,9 +316,9 @@ def cobb_table(cohort):
     for r, _ in cohort:
         before, after = r.metrics["cobb_rest_deg"], r.metrics["cobb_deg"]
         red = before - after
-        force = r.metrics["total_force_N"]
-        rows.append([r.id, before, after, red, _div(100.0 * red, before), force, _div(force, red) if red > 0 else None,
-                     r.metrics.get("strap_tension_N"), r.metrics.get("peak_pressure_kPa")])
+        rows.append([r.id, before, after, red, _div(100.0 * red, before), r.metrics["total_force_N"]])
+        rows[-1] += [_div(rows[-1][5], red) if red > 0 else None,  # N per degree
+                     r.metrics.get("strap_tension_N"), r.metrics.get("peak_pressure_kPa")]
     return Table("cobb", COBB_COLUMNS, rows)
 
 
