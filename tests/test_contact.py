@@ -61,7 +61,7 @@ def test_energy_gradient_and_hessian_taylor_in_the_dofs(scene, which):
         x0 = np.zeros(model.layout.n)
         E = lambda x: csys.evaluate(csys.apply(st, x), gradient=False).energy  # noqa: E731
         g = lambda x: csys.evaluate(csys.apply(st, x), gradient=True).grad  # noqa: E731
-        rp, r1 = taylor_rates(E, lambda x: ev.grad, x0, d, h0=1e-5, steps=7)
+        rp, r1 = taylor_rates(E, lambda x: ev.grad, x0, d, h0=1e-5, steps=11)  # plain rate 1 needs h ≪ |gᵀd|/|dᵀHd|
         assert_taylor(rp, r1, label=f"contact energy along {which}")
         Hd = ev.hessian @ d
         rp, r1 = taylor_rates_vector(g, lambda x, v: Hd, x0, d, h0=1e-5, steps=7)

@@ -143,9 +143,6 @@ class ReducedObjective:
             out["strap_tension_N"] = float(self.model.strap.tensions(ev.Y).max(initial=0.0))
         for name in ENERGY_TERMS:
             out[f"W_{name}_J"] = float(ev.energies.get(name, 0.0))
-        p, strap = self.pressure(), ev.term_evals.get("strap")  # strap rows: left, right end per strap
-        out["peak_pressure_kPa"] = float(np.max(p)) / 1e3 if p is not None and len(p) else 0.0
-        out["strap_tension_N"] = float(np.max(np.linalg.norm(strap.grad[0::2], axis=1))) if strap else 0.0
         return out
 
     # -- the contact's results in the last equilibrium's (or metrics') evaluation -----------
