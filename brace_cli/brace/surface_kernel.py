@@ -199,9 +199,9 @@ def _factor(S, ut, uy, uyy, val, grad, hess):
 
 
 def kernel(ell, side, sj, ej, dh, dV, dd, eb0, ec0, eb1, ec1, geo, c, t0, hs, spans, M, order, active_only,
-           keep, phi0, phi1, phi2, w0, w1, w2):
-    """Per point n: keep[n] (w > 0, and φ < 0 if active_only), φ and w with their ℓ-derivatives
-    up to `order` (0..2). ell (n,3) frame coordinates; side (n,) ±1; the design along the height:
+           keep, count, phi0, phi1, phi2, w0, w1, w2):
+    """Per point n: keep[n] (w > 0, and φ < 0 if active_only); φ and w with their ℓ-derivatives
+    up to `order` (0..2) of the kept points, packed (row m: the m-th kept point; count[0] of them). ell (n,3) frame coordinates; side (n,) ±1; the design along the height:
     sj, ej (n,4) the ȳ-jets of s and e, or (if dh is not empty) the `rounded` form of the values
     dV (K,2) at the heights dh with blend half-widths dd, evaluated here; eb0, ec0 (eb1, ec1) the
     left (right) half's front-edge angle side·θ_e(ȳ) as a piecewise polynomial; geo = (c, z0,
@@ -297,6 +297,8 @@ def kernel(ell, side, sj, ej, dh, dV, dd, eb0, ec0, eb1, ec1, geo, c, t0, hs, sp
         if active_only and not (g < 0):
             continue
         keep[n] = True
+        m = count[0]  # the kept points' outputs are packed: row m is the m-th kept point
+        count[0] = m + 1
         # -- ℓ -> (θ, ρ) through (a, b): closed forms (_ab_jet); -> g = R̄(θ, ȳ) − ρ (_ty_jet) ----------
         ax, ay, axy, ayy, axyy, ayyy = r0, D * r1 - q1, r1, D * r2 - q2, r2, D * r3 - q3
         r4, r3_, r6, r5 = rho2 * rho2, rho2 * rho, rho2 ** 3, rho2 * rho2 * rho
@@ -317,17 +319,17 @@ def kernel(ell, side, sj, ej, dh, dV, dd, eb0, ec0, eb1, ec1, geo, c, t0, hs, sp
                     G3[i, j, kk] -= Q3[i, j, kk]
         nrm = math.sqrt(G1[0] ** 2 + G1[1] ** 2 + G1[2] ** 2)
         i1n = 1.0 / nrm
-        phi0[n] = g * i1n
+        phi0[m] = g * i1n
         # -- w (θ, ȳ) -> ℓ ----------------------------------------------------------------------
-        w0[n] = val[0]
+        w0[m] = val[0]
         if order >= 1:
             WT[1, 0], WT[0, 1], WT[2, 0], WT[1, 1], WT[0, 2] = grad[0], grad[1], hess[0, 0], hess[0, 1], hess[1, 1]
             _ty_jet(WT, T1, T2, T3, order, W1, W2, W3)
             for i in range(3):
-                w1[n, i] = W1[i]
+                w1[m, i] = W1[i]
                 if order >= 2:
                     for j in range(3):
-                        w2[n, i, j] = W2[i, j]
+                        w2[m, i, j] = W2[i, j]
             i3 = i1n ** 3
             for i in range(3):
                 s_ = 0.0
@@ -335,7 +337,7 @@ def kernel(ell, side, sj, ej, dh, dV, dd, eb0, ec0, eb1, ec1, geo, c, t0, hs, sp
                     s_ += G2[i, j] * G1[j]
                 HG[i] = s_
             for i in range(3):
-                phi1[n, i] = G1[i] * i1n - g * i3 * HG[i]
+                phi1[m, i] = G1[i] * i1n - g * i3 * HG[i]
             if order >= 2:
                 i5 = i1n ** 5
                 for i in range(3):
@@ -344,13 +346,13 @@ def kernel(ell, side, sj, ej, dh, dV, dd, eb0, ec0, eb1, ec1, geo, c, t0, hs, sp
                         for kk in range(3):
                             TG += G3[i, j, kk] * G1[kk]
                             HH += G2[i, kk] * G2[kk, j]
-                        phi2[n, i, j] = (G2[i, j] * i1n - (G1[i] * HG[j] + HG[i] * G1[j]) * i3
+                        phi2[m, i, j] = (G2[i, j] * i1n - (G1[i] * HG[j] + HG[i] * G1[j]) * i3
                                          - (TG + HH) * g * i3 + 3 * g * HG[i] * HG[j] * i5)
 
 
 _SIGNATURE = ("void(f8[:,::1], f8[::1], f8[:,::1], f8[:,::1], f8[::1], f8[:,::1], f8[::1], f8[::1], f8[:,::1], "
               "f8[::1], f8[:,::1], f8[::1], f8[:,::1], f8[::1], f8[::1], i8[::1], f8[:,:,::1], i8, b1, b1[::1], "
-              "f8[::1], f8[:,::1], f8[:,:,::1], f8[::1], f8[:,::1], f8[:,:,::1])")
+              "i8[::1], f8[::1], f8[:,::1], f8[:,:,::1], f8[::1], f8[:,::1], f8[:,:,::1])")
 _HELPERS = {}
 
 
@@ -374,15 +376,17 @@ def compiled():
 
 
 def gap_window_points(surface, ell, side, design, order, active_only=True, compiled_kernel=True):
-    """Run the kernel over points: (keep (n,) bool, φ (v, d1, d2), w (v, d1, d2)) as arrays of
-    all n points (zero where not kept); design: (sj, ej) jets (n,4) or ("rounded", heights (K,),
+    """Run the kernel over points: (kept (m,) the indices of the kept points, φ (v, d1, d2),
+    w (v, d1, d2)) with one row per kept point; design: (sj, ej) jets (n,4) or ("rounded", heights (K,),
     values (K,2), half-widths (K,))."""
     n = len(ell)
     sp = surface._fast
     geo = np.array([surface.center_x, surface.center_z, surface.y_bottom, surface.y_top, *surface.fade,
                     surface._edge_min], float)
-    out = (np.zeros(n, bool), np.zeros(n), np.zeros((n, 3)), np.zeros((n, 3, 3)),
-           np.zeros(n), np.zeros((n, 3)), np.zeros((n, 3, 3)))
+    d1, d2 = (n, 3) if order >= 1 else (0, 3), (n, 3, 3) if order >= 2 else (0, 3, 3)
+    count = np.zeros(1, np.int64)
+    out = (np.zeros(n, bool), count, np.empty(n), np.empty(d1), np.empty(d2), np.empty(n), np.empty(d1),
+           np.empty(d2))
     none = np.zeros((0, 4))
     if isinstance(design[0], str):  # ("rounded", heights, values, half-widths)
         sj = ej = none
@@ -395,7 +399,8 @@ def gap_window_points(surface, ell, side, design, order, active_only=True, compi
     f(np.ascontiguousarray(ell, float), np.ascontiguousarray(side, float), sj, ej, dh, dV, dd, eb0, ec0, eb1, ec1,
       geo, sp.c, np.array(sp.t0, float), np.array(sp.h, float), np.array(sp.spans, np.int64),
       np.ascontiguousarray(np.stack(sp.M), float), int(order), bool(active_only), *out)
-    return out[0], out[1:4], out[4:]
+    m = int(count[0])
+    return np.flatnonzero(out[0]), tuple(a[:m] for a in out[2:5]), tuple(a[:m] for a in out[5:])
 
 
 def fields(surface, ell, p, interp, side, order, active_only=True, compiled_kernel=True):
@@ -409,6 +414,6 @@ def fields(surface, ell, p, interp, side, order, active_only=True, compiled_kern
         design = ("rounded", interp.heights, np.asarray(p, float).reshape(2, K).T, interp.round_widths())
     else:
         design = tuple(v.T for v in interp.values(ell[rows, 1], p, 3))   # (m,4) each
-    keep, phi, w = gap_window_points(surface, ell[rows], side[rows], design, order, active_only, compiled_kernel)
-    parts = lambda j: FieldJet(*(j[q][keep] if q <= order else None for q in range(3)))  # noqa: E731
-    return rows[keep], parts(phi), parts(w)
+    kept, phi, w = gap_window_points(surface, ell[rows], side[rows], design, order, active_only, compiled_kernel)
+    parts = lambda j: FieldJet(*(j[q] if q <= order else None for q in range(3)))  # noqa: E731
+    return rows[kept], parts(phi), parts(w)
