@@ -62,10 +62,9 @@ def test_brace_is_a_free_body(work):
     with h5py.File(work / "sim.h5") as f:
         st = State(f["state/brace/dofs"][()], f["state/bones/translation"][()],
                    f["state/bones/rotation"][()], f["state/tissue/nodes"][()])
-        model.contact.assign[:] = f["state/brace/contact_tet"][()]
     ev = model.system.evaluate(st, gradient=True)
     c = ev.term_evals["contact"]
-    brace_slots = np.isin(c.grad_index, model.brace_quad_q)
+    brace_slots = np.isin(c.grad_index, model.contact.frame_q[:, 0])  # the halves' origins: ∂o/∂t = I
     f_on_brace = -c.grad[brace_slots].sum(axis=0)          # contact force on the brace
     k_t = model.system.terms[-1].k[:3]
     assert np.allclose(f_on_brace, k_t * st.q[:3], atol=2e-3), (f_on_brace, k_t * st.q[:3])
@@ -93,7 +92,7 @@ def test_optimize_writes_history_and_lowers_objective(work):
         assert [c.decode() if isinstance(c, bytes) else c for c in f["optimization/columns"][()]][0] == "objective"
         steps, m = int(f["optimization"].attrs["steps"]), dict(f["metrics"].attrs)
         design, bounds = f["optimization/design"][()], f["brace/design_bounds"][()]
-    assert h.shape[1] == 6 and len(h) >= 2
+    assert h.shape[1] == 7 and len(h) >= 2
     assert h[-1, 0] < h[0, 0]
     assert 1 <= steps <= 3 and len(h) == steps + 1
     assert np.all(np.diff(h[:, 0]) < 0), h[:, 0]
@@ -198,9 +197,9 @@ def test_hdf5_doc_check_sees_both_directions(coarse_pipeline_cli, tmp_path):
     with h5py.File(bad, "r+") as f:
         f["metrics"].attrs["total_force"] = f["metrics"].attrs["total_force_N"]
         del f["metrics"].attrs["total_force_N"]
-        del f["brace/quad_weights"]
+        del f["state/contact/area_m2"]
     missing, undocumented = schema_problems([bad])
-    assert missing == ["/brace/quad_weights in opt.h5 (opt)", "/metrics/@total_force_N in opt.h5 (opt)"]
+    assert missing == ["/metrics/@total_force_N in opt.h5 (opt)", "/state/contact/area_m2 in opt.h5 (opt)"]
     assert undocumented == ["/metrics/@total_force in opt.h5 (opt)"]
 
 
@@ -359,12 +358,11 @@ def test_init_brace_and_simulate_are_deterministic(work, tmp_path):
 
 def test_design_derivative_of_forces_taylor(work):
     """∂f/∂p at a fixed braced state: vᵀ ∂²W/∂x∂p vs central differences of g(p)·v,
-    with O(h²) remainders (the contact assignment is the stored one, the penalty C²)."""
+    with O(h²) remainders (the contact energy is C² in the state and p)."""
     model = model_of(work / "sim.h5")
     with h5py.File(work / "sim.h5") as f:
         st = State(f["state/brace/dofs"][()], f["state/bones/translation"][()],
                    f["state/bones/rotation"][()], f["state/tissue/nodes"][()])
-        model.contact.assign[:] = f["state/brace/contact_tet"][()]
     sysm = model.system
     rng = np.random.default_rng(3)
     v = rng.normal(size=model.layout.n)

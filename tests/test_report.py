@@ -102,9 +102,6 @@ def write_synthetic(path, sid="S1", gradient="adjoint", stage="opt", cobb_rest=2
     sample_bone = np.repeat(np.arange(nb), 4)
     sample_points = t0[sample_bone] + rng.normal(scale=0.01, size=(len(sample_bone), 3))
     BV, BF, bhalf = _brace()
-    tri = BV[BF]
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-    qp = tri.mean(1)
     heights = np.array([0.18, 0.27, 0.34])
     att = -np.ones(len(nodes), np.int64)
     att[len(V):] = np.clip(np.searchsorted(-ys, -nodes[len(V):, 1]), 0, 16)
@@ -130,7 +127,6 @@ def write_synthetic(path, sid="S1", gradient="adjoint", stage="opt", cobb_rest=2
         f["spine/endplate_inf"] = np.tile([1.0, 0.0, 0.0], (17, 1))
         if stage != "mesh":
             f["brace/vertices"], f["brace/faces"], f["brace/half"] = BV, BF, bhalf
-            f["brace/quad_points"], f["brace/quad_weights"] = qp, area
             f["brace/heights_m"] = heights
             f["brace/center_x_m"] = 0.0
             f["brace/design_initial"] = np.array([1, 1, 1, 0, 0, 0.0])
@@ -145,12 +141,12 @@ def write_synthetic(path, sid="S1", gradient="adjoint", stage="opt", cobb_rest=2
             SBV = BV.copy()
             SBV[:, 0] *= 0.98
             SBV[:, 2] += 0.001
-            pressure = 3000.0 * np.exp(-((qp[:, 1] - 0.27) / 0.05) ** 2) * (qp[:, 0] < 0)
+            pressure = 3000.0 * np.exp(-((BV[:, 1] - 0.27) / 0.05) ** 2) * (BV[:, 0] < 0)
             pressure[pressure < 100] = 0.0
             f["state/design"] = p
             f["state/bones/translation"], f["state/bones/rotation"] = t, R
             f["state/tissue/nodes"] = X
-            f["state/brace/vertices"], f["state/brace/pressure_Pa"] = SBV, pressure
+            f["state/brace/vertices"], f["state/brace/vertex_pressure_Pa"] = SBV, pressure
             m = f.create_group("metrics")
             m.attrs.update(dict(cobb_rest_deg=cobb_rest, cobb_deg=cobb_after, cobb_upper_end="T5",
                                 cobb_lower_end="T11", total_force_N=force, objective=0.4, W_tissue_J=0.1,
@@ -230,12 +226,15 @@ def test_subjects_csv(report_dir):
 
 def test_cobb_csv(report_dir):
     rows = _read_csv(report_dir / "cobb.csv")
-    assert rows[0] == ["subject", "cobb_before_deg", "cobb_after_deg", "reduction_deg", "reduction_pct", "force_N"]
+    assert rows[0] == ["subject", "cobb_before_deg", "cobb_after_deg", "reduction_deg", "reduction_pct", "force_N",
+                       "N_per_deg", "strap_tension_N", "peak_pressure_kPa"]
     assert len(rows) == len(SUBJ) + 2
     for r in rows[1:-1]:
         _, _, c0, c1, fN = SUBJ[r[0]][:5]
-        v = [float(x) for x in r[1:]]
+        v = [float(x) for x in r[1:6]]
         assert v == pytest.approx([c0, c1, c0 - c1, 100 * (c0 - c1) / c0, fN], rel=1e-9)
+        assert r[6] == "" if c0 <= c1 else float(r[6]) == pytest.approx(fN / (c0 - c1), rel=1e-9)
+        assert r[7:] == ["", ""]  # these files have no strap tension or peak pressure
     for j in range(1, 6):
         assert float(rows[-1][j]) == pytest.approx(np.mean([float(r[j]) for r in rows[1:-1]]), rel=1e-9)
     assert rows[-1][0] == "avg"
@@ -267,7 +266,7 @@ def test_timing_csv(report_dir):
 
 
 def test_markdown_copies(report_dir):
-    for name, ncol in (("subjects", 7), ("cobb", 6), ("timing", 9)):
+    for name, ncol in (("subjects", 7), ("cobb", 9), ("timing", 9)):
         lines = (report_dir / f"{name}.md").read_text().strip().splitlines()
         table = [ln for ln in lines if ln.startswith("|")]
         assert len(table) == 2 + len(SUBJ) + 1  # header, separator, subjects, avg
@@ -351,8 +350,8 @@ def test_bad_inputs(tmp_path):
     bad2.parent.mkdir()
     write_synthetic(bad2, sid="S8")
     with h5py.File(bad2, "r+") as f:
-        del f["state/brace/pressure_Pa"]
-        f["state/brace/pressure_Pa"] = np.zeros(3)
+        del f["state/brace/vertex_pressure_Pa"]
+        f["state/brace/vertex_pressure_Pa"] = np.zeros(3)
     with pytest.raises(InputError, match="pressure_Pa"):
         rp.load_result(bad2)
     # duplicate subject ids

@@ -12,7 +12,27 @@ identity). ``DesignInterpolation`` returns N and its ȳ-derivatives:
 
 * ``linear``: the paper's piecewise-linear hat functions, constant outside [ȳ_1, ȳ_K]
   (equal to ``geometry.hat_functions``); N' jumps at every height.
-* ``spline`` (default, degree 5): the B-spline of degree k with simple knots
+* ``rounded`` (the pipeline's default): the linear form with its creases rounded. About each
+  height ȳ_k, over [ȳ_k − δ_k, ȳ_k + δ_k], the two linear pieces that meet there (each extended;
+  constant beyond the end heights) are blended with the C³ smoothstep S below,
+
+      s(ȳ) = (1 − S(t)) ℓ_k−1(ȳ) + S(t) ℓ_k(ȳ),   t = (ȳ − ȳ_k + δ_k) / (2 δ_k),
+
+  δ_k = ``blend`` × half the smaller adjacent spacing. Both pieces pass through (ȳ_k, s_k), so
+  the curve interpolates exactly; it is the linear form outside the blends, C³ with a Lipschitz
+  third derivative, and its slope at ȳ_k is the mean of the two slopes. It never overshoots at
+  a local extremum of the data (there the blend lies below both pieces); elsewhere by at most
+  ~1.5 % (blend ½) of the height difference between neighbours (docs/contact.md).
+* ``smoothstep``: between consecutive heights a C³ smoothstep blend,
+
+      s(ȳ) = s_k + (s_k+1 − s_k) S((ȳ − ȳ_k)/(ȳ_k+1 − ȳ_k)),   S(t) = t⁴(35 − 84t + 70t² − 20t³),
+
+  constant outside [ȳ_1, ȳ_K]. S', S'', S''' vanish at t = 0 and 1 and S'''' is bounded, so
+  the curve is C³ with a Lipschitz third derivative (what the contact energy's Hessian needs,
+  docs/contact.md), passes through every (ȳ_k, s_k) and is flat there, and its weights
+  (1 − S, S) are nonnegative: s(ȳ) lies between its values at the two neighbouring heights, so
+  the shape never overshoots what the design asks (docs/contact.md).
+* ``spline`` (degree 5): the B-spline of degree k with simple knots
 
       ȳ_1 − b_1, ȳ_1 − b_1/2, ȳ_1, ȳ_2, …, ȳ_K, ȳ_K + b_K/2, ȳ_K + b_K       (k = 5)
 
@@ -24,7 +44,7 @@ identity). ``DesignInterpolation`` returns N and its ȳ-derivatives:
   (there it settles to the constant its spline continues to, close to s_1 and s_K). The blend
   widths are ``blend`` times the adjacent height spacing (b_1 = blend (ȳ_2 − ȳ_1)).
   Degree 5 (C⁴) is what the contact energy needs to be C² with a Lipschitz Hessian: its
-  Hessian takes third ȳ-derivatives of s and e (docs/contact-model.md); degree 3 is kept
+  Hessian takes third ȳ-derivatives of s and e (docs/contact.md); degree 3 is kept
   selectable to show the failure.
 
 Inverse design map
@@ -54,9 +74,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.interpolate import BSpline
 
-__all__ = ["INTERPOLATIONS", "DesignInterpolation", "Jet", "compose", "inverse_design_map", "pull_back"]
+__all__ = ["INTERPOLATIONS", "DesignInterpolation", "Jet", "compose", "inverse_design_map", "pull_back",
+           "smoothstep"]
 
-INTERPOLATIONS = ("linear", "spline")
+INTERPOLATIONS = ("linear", "rounded", "smoothstep", "spline")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -64,10 +85,27 @@ INTERPOLATIONS = ("linear", "spline")
 # ---------------------------------------------------------------------------------------------
 
 
+def smoothstep(t, order=2):
+    """S(t) = t⁴(35 − 84t + 70t² − 20t³) on [0, 1], 0 below, 1 above (C³), with ``order`` (≤ 3)
+    derivatives: S' = 140 t³(1−t)³, S'' = 420 t²(1−t)²(1−2t), S‴ = 840 t(1−t)(1 − 5t + 5t²).
+    Returns a list [S, S', …]."""
+    c = np.clip(np.asarray(t, float), 0.0, 1.0)
+    u = 1 - c
+    out = [c ** 4 * (35 - 84 * c + 70 * c ** 2 - 20 * c ** 3)]
+    if order >= 1:
+        out.append(140 * c ** 3 * u ** 3)
+    if order >= 2:
+        out.append(420 * c ** 2 * u ** 2 * (1 - 2 * c))
+    if order >= 3:
+        out.append(840 * c * u * (1 - 5 * c + 5 * c ** 2))
+    return out
+
+
 class DesignInterpolation:
     """Cardinal basis N(ȳ) (n, K) over the design heights, and its ȳ-derivatives.
 
-    kind ``linear`` or ``spline``; ``degree`` (odd, ≥ 3) and ``blend`` only for ``spline``.
+    kind ``linear``, ``rounded``, ``smoothstep`` or ``spline``; ``degree`` (odd, ≥ 3) only for
+    ``spline``; ``blend``: the blend widths of ``spline`` (tails) and ``rounded`` (module doc).
     """
 
     def __init__(self, heights, kind="spline", degree=5, blend=0.5):
@@ -76,8 +114,8 @@ class DesignInterpolation:
             raise ValueError(f"design heights must be at least 2 and strictly increasing, got {h}")
         if kind not in INTERPOLATIONS:
             raise ValueError(f"design interpolation must be one of {INTERPOLATIONS}, not {kind!r}")
-        self.heights, self.kind = h, kind
-        self.degree = 1 if kind == "linear" else int(degree)
+        self.heights, self.kind, self.blend = h, kind, float(blend)
+        self.degree = {"linear": 1, "smoothstep": 7}.get(kind, int(degree))
         if kind == "spline":
             if self.degree < 3 or self.degree % 2 == 0:
                 raise ValueError(f"spline degree must be odd and >= 3, got {degree}")
@@ -91,8 +129,11 @@ class DesignInterpolation:
 
     def knots(self):
         """The knots in ȳ where a derivative of N jumps (order ``degree``; the heights for linear)."""
-        if self.kind == "linear":
+        if self.kind in ("linear", "smoothstep"):
             return self.heights.copy()
+        if self.kind == "rounded":
+            d = _round_widths(self.heights, self.blend)
+            return np.unique(np.r_[self.heights - d, self.heights + d])
         t, k = self._spline.t, self._spline.k
         return np.unique(t[k:-k])
 
@@ -101,9 +142,17 @@ class DesignInterpolation:
         y = np.asarray(y, float).ravel()
         if self.kind == "linear":
             return _hat_basis(y, self.heights, order)
+        if self.kind == "smoothstep":
+            return _smoothstep_basis(y, self.heights, order)
+        if self.kind == "rounded":
+            return _rounded_basis(y, self.heights, order, self.blend)
         t, k = self._spline.t, self._spline.k
         y = np.clip(y, t[k], t[-k - 1])  # constant beyond: no polynomial extrapolation (round-off)
         return np.stack([self._spline(y, nu=m) for m in range(order + 1)])
+
+    def round_widths(self):
+        """The half-widths δ_k of the `rounded` form's blends (K,)."""
+        return _round_widths(self.heights, self.blend)
 
     def values(self, y, p, order=0):
         """(s, e), each (order + 1, n): s(ȳ), e(ȳ) and their ȳ-derivatives for p (2K,)."""
@@ -111,6 +160,8 @@ class DesignInterpolation:
         K = self.n_heights
         if p.shape != (2 * K,):
             raise ValueError(f"design vector must have shape ({2 * K},), got {p.shape}")
+        if self.kind == "rounded":  # directly, without the (n, K) basis (each Newton iteration)
+            return _rounded_values(np.asarray(y, float).ravel(), self.heights, p.reshape(2, K).T, order, self.blend)
         N = self.basis(y, order)
         return N @ p[:K], N @ p[K:]
 
@@ -128,6 +179,108 @@ def _hat_basis(y, h, order):
         out[1, rows, j] = -slope
         out[1, rows, j + 1] = slope
     return out
+
+
+def _smoothstep_basis(y, h, order):
+    """N_k = 1 − S(t) on [ȳ_k, ȳ_k+1] and S(t) on [ȳ_k−1, ȳ_k] (t the local coordinate), constant
+    outside [ȳ_1, ȳ_K]; the ȳ-derivatives are S^(m)(t) / Δ^m."""
+    K = len(h)
+    out = np.zeros((order + 1, len(y), K))
+    j = np.clip(np.searchsorted(h, y, side="right") - 1, 0, K - 2)
+    dh = h[j + 1] - h[j]
+    S = smoothstep((y - h[j]) / dh, order)
+    rows = np.arange(len(y))
+    for m in range(order + 1):
+        v = S[m] / dh ** m
+        out[m, rows, j] = (1.0 if m == 0 else 0.0) - v
+        out[m, rows, j + 1] = v
+    return out
+
+
+def _round_widths(h, blend):
+    """Half-widths δ_k of the rounding about each height: `blend` × half the smaller adjacent
+    spacing (zones never overlap for blend ≤ 1)."""
+    gaps = np.diff(h)
+    lo, hi = np.r_[gaps[0], gaps], np.r_[gaps, gaps[-1]]
+    return 0.5 * blend * np.minimum(lo, hi)
+
+
+def _rounded_basis(y, h, order, blend):
+    """The hat functions' piecewise-linear interpolant with its creases rounded: about each
+    height ȳ_k, over [ȳ_k − δ_k, ȳ_k + δ_k], the blend (1 − S(t)) ℓ_k−1 + S(t) ℓ_k of the linear
+    pieces on either side (each extended; constant beyond the end heights), t = (ȳ − ȳ_k + δ_k)/(2δ_k)."""
+    K = len(h)
+    y = np.asarray(y, float)
+    n = len(y)
+    # linear pieces ℓ_j (j = −1 .. K−1; −1 and K−1 the constant ends) as cardinal rows (K,) + slope rows
+    def piece(j):
+        val, slope = np.zeros((n, K)), np.zeros((n, K))
+        if j < 0 or j >= K - 1:
+            val[:, 0 if j < 0 else K - 1] = 1.0
+            return val, slope
+        t = (y - h[j]) / (h[j + 1] - h[j])
+        val[:, j], val[:, j + 1] = 1 - t, t
+        slope[:, j], slope[:, j + 1] = -1 / (h[j + 1] - h[j]), 1 / (h[j + 1] - h[j])
+        return val, slope
+    j = np.clip(np.searchsorted(h, y, side="right") - 1, -1, K - 1)   # the interval of each y (−1: below)
+    out = np.zeros((order + 1, n, K))
+    pieces = {jj: piece(jj) for jj in range(-1, K)}
+    for jj in range(-1, K):
+        m = j == jj
+        out[0, m] = pieces[jj][0][m]
+        if order >= 1:
+            out[1, m] = pieces[jj][1][m]
+    d = _round_widths(h, blend)
+    for k in range(K):
+        m = np.flatnonzero(np.abs(y - h[k]) < d[k])
+        if len(m) == 0:
+            continue
+        t = (y[m] - h[k] + d[k]) / (2 * d[k])
+        S = smoothstep(t, order)
+        (a0, a1), (b0, b1) = [(v[m], s[m]) for v, s in (pieces[k - 1], pieces[k])]
+        c = 1 / (2 * d[k])
+        for q in range(order + 1):  # Leibniz: ℓ'' = 0, so only the S^(q) and S^(q−1) terms
+            v = S[q][:, None] * c ** q * (b0 - a0) + (1.0 if q == 0 else 0.0) * a0
+            if q >= 1:
+                v = v + q * S[q - 1][:, None] * c ** (q - 1) * (b1 - a1) + (a1 if q == 1 else 0.0)
+            out[q, m] = v
+    return out
+
+
+def _rounded_values(y, h, V, order, blend):
+    """(s, e) jets (order + 1, n) of the rounded form for the values V (K, 2) at the heights:
+    `_rounded_basis` @ V without forming the basis."""
+    K = len(h)
+    j = np.clip(np.searchsorted(h, y, side="right") - 1, -1, K - 1)     # interval (−1: below)
+
+    def piece(jj, yy):
+        """Value (n,2) and slope (n,2) of the linear pieces jj (constant beyond the ends) at yy."""
+        lo, hi = np.clip(jj, 0, K - 1), np.clip(jj + 1, 0, K - 1)
+        inside = (jj >= 0) & (jj < K - 1)
+        dh = np.where(inside, h[hi] - h[lo], 1.0)
+        slope = np.where(inside[:, None], (V[hi] - V[lo]) / dh[:, None], 0.0)
+        base = np.where((jj < 0)[:, None], V[0], V[lo])
+        return base + slope * np.where(inside, yy - h[lo], 0.0)[:, None], slope
+    v, m = piece(j, y)
+    out = np.zeros((order + 1, len(y), 2))
+    out[0] = v
+    if order >= 1:
+        out[1] = m
+    d = _round_widths(h, blend)
+    k = np.clip(np.searchsorted(h, y), 0, K - 1)  # the nearest height is k or k − 1
+    k = np.where((k > 0) & (np.abs(y - h[np.maximum(k - 1, 0)]) < np.abs(y - h[k])), k - 1, k)
+    z = np.flatnonzero(np.abs(y - h[k]) < d[k])
+    if len(z):
+        kz, yz = k[z], y[z]
+        (a0, a1), (b0, b1) = piece(kz - 1, yz), piece(kz, yz)
+        c = 1 / (2 * d[kz])
+        S = smoothstep((yz - h[kz] + d[kz]) * c, order)
+        for q in range(order + 1):
+            w = S[q][:, None] * (c ** q)[:, None] * (b0 - a0) + (a0 if q == 0 else 0.0)
+            if q >= 1:
+                w = w + q * S[q - 1][:, None] * (c ** (q - 1))[:, None] * (b1 - a1) + (a1 if q == 1 else 0.0)
+            out[q, z] = w
+    return out[..., 0], out[..., 1]
 
 
 def _cardinal_spline(h, k, blend):

@@ -172,6 +172,15 @@ LIMITS = {
     "mesh.min_dihedral_deg": (0.0, 30.0, False, False, "deg"),
     "tissue.young_Pa": (100.0, 1e9, False, False, "Pa"),
     "tissue.poisson": (0.0, 0.5, False, True, ""),
+    "tissue.outer_layer.thickness_m": (0.0, 0.2, True, False, "m"),
+    "tissue.outer_layer.young_Pa": (100.0, 1e9, False, False, "Pa"),
+    "tissue.outer_layer.poisson": (0.0, 0.5, False, True, ""),
+    "tissue.thoracic_cavity.inside_ribs_m": (0.0, 0.1, False, False, "m"),
+    "tissue.thoracic_cavity.young_Pa": (100.0, 1e9, False, False, "Pa"),
+    "tissue.thoracic_cavity.poisson": (0.0, 0.5, False, True, ""),
+    "tissue.abdominal_cavity.young_Pa": (100.0, 1e9, False, False, "Pa"),
+    "tissue.abdominal_cavity.poisson": (0.0, 0.5, False, True, ""),
+    "pads.radius_m": (0.0, 0.3, True, False, "m"),
     "design.n_heights": (3, 50, False, False, ""),
     "brace.offset_m": (0.0, 0.05, False, False, "m"),
     "brace.gap_m": (0.0, 0.3, True, False, "m"),
@@ -187,7 +196,10 @@ LIMITS = {
     "brace.k_reg_hinge_Nm_per_rad": (0.0, 1e8, True, False, "N*m/rad"),
     "contact.k_contact_N_per_m3": (0.0, 1e13, False, False, "N/m^3"),
     "contact.smoothing_m": (0.0, 0.01, False, False, "m"),
-    "contact.layer_depth_m": (0.0, 0.5, True, False, "m"),
+    "contact.quadrature_points": (1, 10000, False, False, ""),
+    "contact.rim_fade_m": (0.0, 0.1, True, False, "m"),
+    "contact.front_fade_m": (0.0, 0.1, True, False, "m"),
+    "contact.seam_blend_m": (0.0, 0.1, True, False, "m"),
     "solver.tolerance_N": (0.0, 1e3, True, False, "N"),
     "solver.max_iterations": (1, 100000, False, False, ""),
     "solver.line_search_max_halvings": (1, 200, False, False, ""),
@@ -200,14 +212,19 @@ LIMITS = {
     "optimizer.max_evaluations": (1, 100000, False, False, ""),
     "optimizer.gtol": (0.0, None, False, False, ""),
     "optimizer.ftol": (0.0, None, False, False, ""),
+    "optimizer.tolerance_N": (0.0, 1e3, True, False, "N"),
     "gradient.fd_eps": (0.0, 0.1, True, False, "design units"),
 }
 COMPONENTS = ("vertebrae", "ribs", "sternum", "pelvis", "tissue", "brace")
+TISSUE_REGIONS = ("outer_layer", "thoracic_cavity", "abdominal_cavity")  # in labelling order (anatomy/regions.py)
 CHOICES = {
     "tissue.model": ("neohookean-logJ",),
+    "anatomy.joints.costovertebral_frame": ("rib_neck", "vertebra"),
+    "tissue.thoracic_cavity.top_level": tuple(VERTEBRAE),
+    "tissue.thoracic_cavity.bottom_level": tuple(VERTEBRAE),
     "design.brace_bottom": tuple(VERTEBRAE),
     "design.brace_top": tuple(VERTEBRAE),
-    "brace.quadrature": ("centroid", "3point"),
+    "design.interpolation": ("rounded", "linear", "smoothstep", "spline"),
     "gradient.fd_scheme": ("forward", "central"),
     "gradient.fd_solve": ("fresh", "warm"),
 }
@@ -216,6 +233,19 @@ BOUNDS = {
     "brace.scale_bounds": (1.0, 0.0, 3.0, ""),  # (p0, hard lower, hard upper, unit)
     "brace.eccentricity_bounds_m": (0.0, -0.2, 0.2, " m"),
 }
+
+
+# Keys of earlier versions that a stored configuration may still hold: dropped when a stage file's
+# configuration is read (they configured the tet-interpolated contact), refused in pipelines.
+RETIRED = ("contact.layer_depth_m", "brace.quadrature")
+
+
+def _drop_retired(cfg):
+    for key in RETIRED:
+        section, name = key.split(".")
+        if isinstance(cfg.get(section), dict):
+            cfg[section].pop(name, None)
+    return cfg
 
 
 def _check_components(value, source, path):
@@ -269,6 +299,11 @@ def check_limits(path, value, source):
         _check_components(value, source, path)
     if path == "scene.loads":
         _check_loads(value, source, path)
+    if path == "tissue.regions":
+        for i, r in enumerate(value):
+            if r not in TISSUE_REGIONS or r in value[:i]:
+                raise ConfigError(source, f"{path}[{i}]", f"expected distinct names of {'|'.join(TISSUE_REGIONS)}, "
+                                  f"got {r!r}")
     if path in BOUNDS:
         p0, hard_lo, hard_hi, unit = BOUNDS[path]
         if len(value) != 2:
@@ -338,7 +373,7 @@ def resolve_config(pipeline=None, overrides=(), stored_yaml=None, stored_source=
             stored = None
         if not isinstance(stored, dict):
             raise StageFileError(stored_source, "", "expected the stored configuration as a YAML mapping")
-        cfg = merge_checked(pipeline_defaults(), stored, stored_source)
+        cfg = merge_checked(pipeline_defaults(), _drop_retired(stored), stored_source)
         return merge_checked(cfg, parse_set(overrides), override_source(overrides))
     return load_pipeline(pipeline, overrides)
 

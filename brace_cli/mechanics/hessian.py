@@ -11,8 +11,11 @@ plan key saying how the assembler finds the elements' scatter plan (`assembly.As
 
 Kinds: `Dense` full symmetric matrices (ne,3k,3k); `Blocks` their 3×3 blocks for slot pairs
 a ≤ b; `Scatter` a compiled loop that sums its blocks itself; `MappedRows` the blocks of elements
-whose slot 0 is a mapped point (its own block and its blocks with the other slots). Only `Dense`
-can be projected to PSD by the assembly; terms project the other kinds themselves.
+whose slot 0 is a mapped point (its own block and its blocks with the other slots);
+`MappedCoupling` the blocks of many elements that share the same few mapped quantities (a rigid
+body's frame: their summed block, and each element's block between one other quantity and
+them). Only `Dense` can be projected to PSD by the assembly; terms project the other kinds
+themselves.
 """
 from dataclasses import dataclass
 
@@ -134,3 +137,28 @@ class MappedRows(_BlockKind):
         JT = np.swapaxes(Jm, 1, 2)
         acc.block += np.tensordot(JT @ self.qq, Jm, axes=([0, 2], [0, 1]))
         np.add.at(acc.rows, A.mapped_rows(Q[:, 1:]), (JT @ self.qn).ravel())
+
+
+@dataclass
+class MappedCoupling(_BlockKind):
+    """Hessian blocks of elements that all share the mapped quantities F (f,) (e.g. the origin
+    and axes of a rigid frame): ff (3f,3f) their block, summed over the elements, and per
+    element e the block qn (ne,3,3f) between the quantity Q[e] (not mapped; repeats are summed)
+    and F. The blocks among the quantities Q are given separately (e.g. as Blocks).
+
+    Assembled as J_Fᵀ ff J_F into the mapped body's own block and (qn_e J_F)ᵀ into the mapped
+    rows of Q[e], J_F (3f,n) = ∂F/∂q stacked (the Jacobian once, not per element)."""
+    F: np.ndarray
+    Q: np.ndarray
+    qn: np.ndarray
+    ff: np.ndarray
+
+    def accumulate(self, A, acc, frame):
+        kind = A.quantities.kind
+        if np.any(kind[self.F] != MAPPED) or np.any(kind[self.Q] == MAPPED):
+            raise RuntimeError("MappedCoupling input: F mapped quantities, Q other quantities")
+        J = frame.mapped.jacobian(A.quantities.slot[self.F]).reshape(3 * len(self.F), -1)   # (3f,n)
+        acc.block += J.T @ self.ff @ J
+        if len(self.Q):
+            R = np.swapaxes(self.qn @ J, 1, 2)                                          # (ne,n,3)
+            acc.rows += np.bincount(A.mapped_rows(self.Q[:, None]), R.ravel(), minlength=len(acc.rows))

@@ -12,6 +12,11 @@ each with a final `avg` row (column means over the subjects that have a value; t
 average is the mean of the per-subject ratios, as in the paper), a Markdown copy `.md` whose
 avg row is `mean ± std` (sample standard deviation, n − 1), and the figures. Every file is
 written atomically (NAME.tmp, then rename).
+
+A subject whose optimisation failed (an input `opt.h5` that does not exist, with the failure
+record `opt.h5.failed` of `brace optimize --record-failure` beside it; io/failure.py) is a row
+of Table 1, a row with blanks in Tables 2 and 3, and a row of `failed.csv` / `failed.md`
+(subject, stage, file, reason), written only when something failed; likewise a failed fd run.
 """
 from __future__ import annotations
 
@@ -27,12 +32,15 @@ import numpy as np
 
 from brace_cli.errors import InputError
 from brace_cli.io.atomic import atomic_path
+from brace_cli.io.failure import read_failure, record_path
 from brace_cli.io.stagefile import open_stage, read
 
 log = logging.getLogger("brace.report")
 
 SUBJECT_COLUMNS = ("subject", "sex", "age_years", "height_cm", "cobb_deg", "tets", "skin_triangles")
-COBB_COLUMNS = ("subject", "cobb_before_deg", "cobb_after_deg", "reduction_deg", "reduction_pct", "force_N")
+COBB_COLUMNS = ("subject", "cobb_before_deg", "cobb_after_deg", "reduction_deg", "reduction_pct", "force_N",
+                "N_per_deg", "strap_tension_N", "peak_pressure_kPa")
+FAILED_COLUMNS = ("subject", "optimisation", "file", "reason")
 TIMING_COLUMNS = ("subject", "steps", "time_min", "time_per_step_min", "fd_steps", "fd_time_min",
                   "fd_time_per_step_min", "speedup_total", "speedup_per_step")
 
@@ -40,7 +48,8 @@ TIMING_COLUMNS = ("subject", "steps", "time_min", "time_per_step_min", "fd_steps
 MD_FORMATS = {
     "age_years": ".1f", "height_cm": ".1f", "cobb_deg": ".1f", "tets": ".0f", "skin_triangles": ".0f",
     "cobb_before_deg": ".1f", "cobb_after_deg": ".1f", "reduction_deg": ".1f", "reduction_pct": ".1f",
-    "force_N": ".1f", "steps": ".1f", "time_min": ".2f", "time_per_step_min": ".3f", "fd_steps": ".1f",
+    "force_N": ".1f", "N_per_deg": ".1f", "strap_tension_N": ".1f", "peak_pressure_kPa": ".1f", "steps": ".1f",
+    "time_min": ".2f", "time_per_step_min": ".3f", "fd_steps": ".1f",
     "fd_time_min": ".2f", "fd_time_per_step_min": ".3f", "speedup_total": ".1f", "speedup_per_step": ".1f",
 }
 MD_SUFFIX = {"speedup_total": "×", "speedup_per_step": "×"}
@@ -62,6 +71,7 @@ class Result:
     n_tets: int
     n_skin_triangles: int
     arrays: dict = field(default_factory=dict, repr=False)
+    failed: str = None  # the reason, for a failed optimisation (its failure record)
 
     @property
     def id(self):
@@ -124,13 +134,13 @@ _FIGURE_DATA = {
     "spine/names": ((), None, False), "spine/bone_index": ((), np.int64, False),
     "spine/endplate_sup": ((3,), float, False), "spine/endplate_inf": ((3,), float, False),
     "brace/vertices": ((3,), float, False), "brace/faces": ((3,), np.int64, False),
-    "brace/half": ((), np.int64, False), "brace/quad_points": ((3,), float, False),
-    "brace/quad_weights": ((), float, True),
+    "brace/half": ((), np.int64, False),
     "brace/heights_m": ((), float, False), "brace/design_initial": ((), float, False),
     "brace/center_x_m": (None, float, True),
     "state/design": ((), float, True), "state/bones/translation": ((3,), float, False),
     "state/bones/rotation": ((3, 3), float, False), "state/tissue/nodes": ((3,), float, False),
-    "state/brace/vertices": ((3,), float, False), "state/brace/pressure_Pa": ((), float, False),
+    "state/brace/vertices": ((3,), float, False), "state/brace/vertex_pressure_Pa": ((), float, False),
+    "state/contact/area_m2": ((), float, True), "state/contact/pressure_Pa": ((), float, True),
 }
 
 
@@ -147,8 +157,9 @@ def load_result(path, with_arrays=True):
         for k in ("cobb_upper_end", "cobb_lower_end"):
             if "metrics" in f and k in f["metrics"].attrs:
                 metrics[k] = _attr(f, "metrics", k, str, path)
-        if "metrics" in f and "objective" in f["metrics"].attrs:
-            metrics["objective"] = _attr(f, "metrics", "objective", float, path)
+        for k in ("objective", "peak_pressure_kPa", "strap_tension_N"):
+            if "metrics" in f and k in f["metrics"].attrs:
+                metrics[k] = _attr(f, "metrics", k, float, path)
         opt = {"gradient": _attr(f, "optimization", "gradient", str, path),
                "steps": _attr(f, "optimization", "steps", int, path),
                "wall_s": _attr(f, "optimization", "wall_s", float, path)}
@@ -205,9 +216,10 @@ def _check_figure_data(a, path):
         raise InputError(path, "/brace/faces", f"expected vertex indices in [0, {nv})")
     if a["skin/faces"].size and (a["skin/faces"].min() < 0 or a["skin/faces"].max() >= len(a["skin/vertices"])):
         raise InputError(path, "/skin/faces", f"expected vertex indices in [0, {len(a['skin/vertices'])})")
-    nq = len(a["brace/quad_points"])
-    if len(a["state/brace/pressure_Pa"]) != nq:
-        raise InputError(path, "/state/brace/pressure_Pa", f"expected {nq} values (one per quadrature point)")
+    if len(a["state/brace/vertex_pressure_Pa"]) != nv:
+        raise InputError(path, "/state/brace/vertex_pressure_Pa", f"expected {nv} values (one per brace vertex)")
+    if len(a.get("state/contact/area_m2", ())) != len(a.get("state/contact/pressure_Pa", ())):
+        raise InputError(path, "/state/contact/area_m2", "expected one area per skin point of /state/contact")
     if "bones/sample_points" in a and len(a.get("bones/sample_bone", ())) != len(a["bones/sample_points"]):
         raise InputError(path, "/bones/sample_bone", "expected one bone index per sample point")
     if 2 * len(a["brace/heights_m"]) != len(a["brace/design_initial"]):
@@ -242,8 +254,24 @@ def pair_inputs(paths, fd_suffix="_fd"):
             continue
         seen.add(p.resolve())
         fd = fd_sibling(p, fd_suffix) if fd_suffix else None
-        pairs.append((p, fd if fd is not None and fd.exists() else None))
+        pairs.append((p, fd if fd is not None and (fd.exists() or record_path(fd).exists()) else None))
     return pairs
+
+
+def failed_result(path):
+    """The `Result` of a failed optimisation, from its failure record (io/failure.py)."""
+    rec = read_failure(record_path(path))
+    subj = dict(rec["subject"])
+    metrics = {"cobb_rest_deg": rec["cobb_rest_deg"]} if rec["cobb_rest_deg"] is not None else {}
+    return Result(str(path), subj, metrics, {}, np.zeros((0, 0)), [], rec["tets"], rec["skin_triangles"],
+                  failed=f"{rec['stage']}: {rec['error']}")
+
+
+def _load(path, with_arrays):
+    p = Path(path)
+    if not p.exists() and record_path(p).exists():
+        return failed_result(p)
+    return load_result(p, with_arrays)
 
 
 def load_cohort(paths, fd_suffix="_fd", with_arrays=True):
@@ -252,15 +280,15 @@ def load_cohort(paths, fd_suffix="_fd", with_arrays=True):
         raise InputError("brace report", "FILES", "expected at least one opt.h5 file")
     out = []
     for p, fd in pair_inputs(paths, fd_suffix):
-        r = load_result(p, with_arrays)
+        r = _load(p, with_arrays)
         rf = None
         if fd is not None:
-            rf = load_result(fd, with_arrays=False)
+            rf = _load(fd, with_arrays=False)
             if rf.id != r.id:
                 raise InputError(fd, "/subject@id", f"expected subject {r.id!r} like {p}, got {rf.id!r}")
-            if rf.optimization["gradient"] != "fd":
+            if not rf.failed and rf.optimization["gradient"] != "fd":
                 raise InputError(fd, "/optimization@gradient", f"expected 'fd', got {rf.optimization['gradient']!r}")
-        if r.optimization["gradient"] != "adjoint":
+        if not r.failed and r.optimization["gradient"] != "adjoint":
             log.warning("%s: /optimization@gradient is %r, not 'adjoint'", p, r.optimization["gradient"])
         out.append((r, rf))
     ids = [r.id for r, _ in out]
@@ -303,7 +331,7 @@ def _div(a, b):
 
 
 def subjects_table(cohort):
-    rows = [[r.id, r.subject["sex"], r.subject["age_years"], r.subject["height_cm"], r.metrics["cobb_rest_deg"],
+    rows = [[r.id, *(r.subject.get(k) for k in ("sex", "age_years", "height_cm")), r.metrics.get("cobb_rest_deg"),
              r.n_tets, r.n_skin_triangles] for r, _ in cohort]
     return Table("subjects", SUBJECT_COLUMNS, rows)
 
@@ -311,23 +339,34 @@ def subjects_table(cohort):
 def cobb_table(cohort):
     rows = []
     for r, _ in cohort:
-        before, after = r.metrics["cobb_rest_deg"], r.metrics["cobb_deg"]
-        red = before - after
-        rows.append([r.id, before, after, red, _div(100.0 * red, before), r.metrics["total_force_N"]])
+        before, after = r.metrics.get("cobb_rest_deg"), r.metrics.get("cobb_deg")
+        red = before - after if after is not None else None
+        force = r.metrics.get("total_force_N")
+        rows.append([r.id, before, after, red, _div(100.0 * red, before) if red is not None else None,
+                     force, _div(force, red) if red is not None and red > 0 else None,  # N per degree
+                     r.metrics.get("strap_tension_N"), r.metrics.get("peak_pressure_kPa")])
     return Table("cobb", COBB_COLUMNS, rows)
 
 
 def timing_table(cohort):
     rows = []
     for r, rf in cohort:
-        steps, tmin = r.optimization["steps"], r.optimization["wall_s"] / 60.0
+        steps = r.optimization.get("steps")
+        tmin = r.optimization["wall_s"] / 60.0 if not r.failed else None
         tps = _div(tmin, steps)
         fs = ft = ftps = None
-        if rf is not None:
+        if rf is not None and not rf.failed:
             fs, ft = rf.optimization["steps"], rf.optimization["wall_s"] / 60.0
             ftps = _div(ft, fs)
         rows.append([r.id, steps, tmin, tps, fs, ft, ftps, _div(ft, tmin), _div(ftps, tps)])
     return Table("timing", TIMING_COLUMNS, rows)
+
+
+def failed_table(cohort):
+    """Failed optimisations (adjoint and fd): subject, stage, file, reason."""
+    rows = [[r.id, "adjoint" if k == 0 else "fd", r.path, r.failed] for rr in cohort
+            for k, r in enumerate(rr) if r is not None and r.failed]
+    return Table("failed", FAILED_COLUMNS, rows)
 
 
 def _csv_value(v):
@@ -395,6 +434,7 @@ TITLES = {
     "subjects": "Table 1 — subjects (Cobb angle at rest; simulation mesh sizes)",
     "cobb": "Table 2 — in-brace Cobb angle before/after optimisation and total contact force",
     "timing": "Table 3 — optimisation time: adjoint (ours) vs finite differences (fd); minutes",
+    "failed": "Failed optimisations (no equilibrium; blank rows in Tables 2 and 3)",
 }
 
 
@@ -430,7 +470,9 @@ def summary_lines(cohort, tables):
     t = dict(zip(TIMING_COLUMNS, tim))
     lines = [f"report: {n} subject{'s' if n != 1 else ''} ({', '.join(r.id for r, _ in cohort)}), {nfd} with fd",
              f"Cobb {ms(c['cobb_before_deg'], ' deg')} -> {ms(c['cobb_after_deg'], ' deg')}; reduction "
-             f"{ms(c['reduction_deg'], ' deg')} ({ms(c['reduction_pct'], ' %')}); force {ms(c['force_N'], ' N')}",
+             f"{ms(c['reduction_deg'], ' deg')} ({ms(c['reduction_pct'], ' %')}); force {ms(c['force_N'], ' N')}"
+             f" ({ms(c['N_per_deg'], ' N/deg')}); strap {ms(c['strap_tension_N'], ' N')}; "
+             f"peak pressure {ms(c['peak_pressure_kPa'], ' kPa')}",
              f"time adjoint {ms(t['time_min'], ' min', '.2f')} ({ms(t['steps'], ' steps')})"
              + (f"; fd {ms(t['fd_time_min'], ' min', '.2f')}; speed-up {ms(t['speedup_total'], 'x')} total, "
                 f"{ms(t['speedup_per_step'], 'x')} per step" if nfd else "; no fd files")]
@@ -442,15 +484,19 @@ def build_report(paths, outdir, fd_suffix="_fd", figures=True, dpi=110):
     outdir = Path(outdir)
     cohort = load_cohort(paths, fd_suffix, with_arrays=figures)
     tables = [subjects_table(cohort), cobb_table(cohort), timing_table(cohort)]
+    failed = failed_table(cohort)
     written = []
-    for t in tables:
+    for t in tables + ([failed] if failed.rows else []):
         written += write_table(t, outdir)
-    if figures:
+    done = [(r, rf if rf is None or not rf.failed else None) for r, rf in cohort if not r.failed]
+    if figures and done:
         from brace_cli.report import figures as fg  # noqa: PLC0415 (matplotlib: 0.5 s, not for --no-figures)
-        for r, rf in cohort:
+        for r, rf in done:
             written += fg.subject_figures(r, rf, outdir, dpi=dpi)
-        written.append(fg.cohort_figure(cohort, outdir / "cohort.png", dpi=dpi))
+        written.append(fg.cohort_figure(done, outdir / "cohort.png", dpi=dpi))
     for line in summary_lines(cohort, tables):
         log.info("%s", line)
+    for sid, kind, path, reason in failed.rows:
+        log.warning("report: %s (%s) failed: %s", sid, kind, reason)
     log.info("report: wrote %d files to %s", len(written), outdir)
     return written

@@ -44,7 +44,7 @@ from brace_cli.mechanics.newton import SolverSettings, solve
 __all__ = ["SCENES", "AXES", "THORACIC_SEGMENTS", "IN_VITRO", "build_scene", "solve_scene",
            "segment_angles", "motion_segment_rom", "segment_table", "specimen_rom",
            "group_rom", "flexibility_study", "lateral_stiffness", "isolate_segment",
-           "RECOMMENDED_JOINTS", "three_point_loads"]
+           "ISOTROPIC_JOINTS", "three_point_loads", "rib_push_loads"]
 
 SCENES = {
     "spine": ["vertebrae", "pelvis"],
@@ -83,7 +83,7 @@ def build_scene(subject, subject_yaml, cfg, scene="spine"):
     """Trunk of one flexibility scene (a key of SCENES or a component list); no tissue mesh.
 
     ``cfg``: a resolved pipeline; its ``anatomy`` section may be partial (overrides of the
-    pipeline defaults, e.g. ``{"joints": RECOMMENDED_JOINTS}``) or None (the defaults).
+    pipeline defaults, e.g. ``{"joints": ISOTROPIC_JOINTS}``) or None (the defaults).
     """
     comps = SCENES[scene] if isinstance(scene, str) else list(scene)
     c = copy.deepcopy(cfg)
@@ -152,8 +152,8 @@ def isolate_segment(trunk, upper, lower):
     keep = []
     for j, (a, b) in enumerate(zip(trunk.joint_bone_a, trunk.joint_bone_b)):
         kind = trunk.joint_kind[j]
-        keep.append((a == ia and b == ib) or
-                    (kind != "intervertebral" and kind != "lumbosacral" and (a in ribs or b in ribs)))
+        own = (a in ribs and b in ribs) if kind == "intercostal" else (a in ribs or b in ribs)
+        keep.append((a == ia and b == ib) or (kind != "intervertebral" and kind != "lumbosacral" and own))
     keep = np.asarray(keep)
     for name in ("joint_bone_a", "joint_bone_b", "joint_anchor", "joint_frame",
                  "joint_k_translation", "joint_k_rotation"):
@@ -206,7 +206,8 @@ def specimen_rom(trunk, axis="lateral_bending", moment_Nm=None, top="T1", fixed_
     the scene (vertebrae above, ribs, sternum) is free.  A pure moment +-moment_Nm about the
     world axis of ``axis`` (x FE, y AR, z LB; or the top segment's anatomical axis when
     ``world_axis`` is False) acts on ``top``.  Returns {"T1-T2": rom_deg, ...} for the free
-    segments, each about its own anatomical axis, plus "total" (top vs fixed_from).
+    segments, each about its own anatomical axis, plus "total" (top vs fixed_from) and
+    "thoracic" (top vs T12, about the loaded world axis: the range of a T1-T12 specimen).
     """
     ax = AXES[axis]
     moment_Nm = _test_moment(trunk, moment_Nm)
@@ -223,11 +224,14 @@ def specimen_rom(trunk, axis="lateral_bending", moment_Nm=None, top="T1", fixed_
         _, st, _ = solve_scene(trunk, free, [{"bone": top, "moment_Nm": list(sign * moment_Nm * direction)}],
                                settings)
         ang[sign] = np.degrees(segment_angles(trunk, st, joints))
-        # total rotation of the top relative to the fixed end, about the loaded world axis
-        dR = st.R[trunk.bone_index(top)] @ trunk.rest_rotation[trunk.bone_index(top)].T
-        ang[(sign, "total")] = np.degrees(joint_angles(dR.T[None], np.eye(3)[None])[0])
+        # total rotation of the top relative to the fixed end, about the loaded world axis, and
+        # relative to the lowest thoracic vertebra (a T1-T12 specimen's range)
+        dR = {b: st.R[trunk.bone_index(b)] @ trunk.rest_rotation[trunk.bone_index(b)].T for b in (top, "T12")}
+        ang[(sign, "total")] = np.degrees(joint_angles(dR[top].T[None], np.eye(3)[None])[0])
+        ang[(sign, "thoracic")] = np.degrees(joint_angles((dR["T12"].T @ dR[top]).T[None], np.eye(3)[None])[0])
     out = {f"{u}-{l}": float(ang[1.0][n, ax] - ang[-1.0][n, ax]) for n, (u, l) in enumerate(segs)}
     out["total"] = float(ang[(1.0, "total")][ax] - ang[(-1.0, "total")][ax])
+    out["thoracic"] = float(ang[(1.0, "thoracic")][ax] - ang[(-1.0, "thoracic")][ax])
     return out
 
 
@@ -306,26 +310,25 @@ def lateral_stiffness(trunk, loads, settings=None, move_origin=None):
             "iterations": info.iterations, "state": st}
 
 
-# Joint stiffnesses proposed by the flexibility calibration (docs/validation_flexibility.md),
-# as overrides of the pipeline's anatomy.joints (the keys not listed keep their defaults):
-# pass as cfg["anatomy"] = {"joints": RECOMMENDED_JOINTS} or `--set anatomy.joints.KEY=...`.
-# * the model's costovertebral joints attach a rib to its own vertebra only (no disc-spanning
-#   head), so ribs without the sternum add no segment stiffness; softer costovertebral joints
-#   let the intact cage lower ROM by ~1/3 (T1-T7) as in Liebsch et al. (2017): the model's
-#   ribs and sternum are rigid, so the joints must carry the bending compliance of the real
-#   ribs and costal cartilage.
-# Caveat: an isotropic costovertebral k_rot of 5 N m/rad lets a rib pushed laterally (by a
-# brace pad) swing about its head instead of carrying the load into the spine; the real
-# head + costotransverse joint is compliant only about the rib-neck axis.  An anisotropic
-# costovertebral frame (anatomy/joints.py) is needed before these values are used for bracing.
-RECOMMENDED_JOINTS = {
-    "costovertebral_k_rot_Nm_per_rad": [5.0, 5.0, 5.0],
-    "costovertebral_k_trans_N_per_m": [1.0e4, 1.0e4, 1.0e4],
+# The costovertebral joint without its rib-neck anisotropy, for comparison with the defaults
+# (docs/validation_flexibility.md): every axis as compliant as the neck axis (docs/calibration.md),
+# as overrides of anatomy.joints.
+ISOTROPIC_JOINTS = {
+    "costovertebral_k_rot_Nm_per_rad": [1.7, 1.7, 1.7],
 }
+
 
 # Three-point lateral load (correcting a right-convex curve with apex T8): push the apex
 # toward +x (patient's left), counter-push at the upper and lower ends; self-equilibrated.
 def three_point_loads(apex="T8", upper="T4", lower="L1", force_N=50.0, side=1.0):
     return [{"bone": apex, "force_N": [side * force_N, 0.0, 0.0]},
+            {"bone": upper, "force_N": [-0.5 * side * force_N, 0.0, 0.0]},
+            {"bone": lower, "force_N": [-0.5 * side * force_N, 0.0, 0.0]}]
+
+
+def rib_push_loads(rib="rib8_R", upper="T4", lower="L1", force_N=50.0, side=1.0):
+    """Three-point load with the middle force on a rib (pass ``move_origin={rib: "lateral"}`` to
+    ``lateral_stiffness`` so it acts on the rib's lateral point, where a brace pad pushes)."""
+    return [{"bone": rib, "force_N": [side * force_N, 0.0, 0.0]},
             {"bone": upper, "force_N": [-0.5 * side * force_N, 0.0, 0.0]},
             {"bone": lower, "force_N": [-0.5 * side * force_N, 0.0, 0.0]}]

@@ -1,5 +1,5 @@
 r"""Penalty contact of surface quadrature points against rigid bodies whose surface is a smooth
-gap field in the body's own frame (docs/design.md 4.3; docs/contact-model.md).
+gap field in the body's own frame (docs/design.md 4.3; docs/contact.md).
 
 Generic: a *body* is a rigid frame (a point o and orthonormal axes u_1, u_2, u_3, each carried
 by the body) plus a gap field φ(ℓ; p) and a weight w(ℓ; p) ∈ [0, 1] written in the body's frame
@@ -20,8 +20,8 @@ u_i = G e_i give ℓ = Gᵀ(x − o) + h, the body-frame position of x.
 
 Energy
 ------
-Per point k and body, with κ_k = k_c a_k and ψ the C² penalty (``contact.penalty``: ψ ≈ ½ φ²
-for φ < −δ, a cubic blend on [−δ, 0], ψ = 0 for φ ≥ 0):
+Per point k and body, with κ_k = k_c a_k and ψ the C² penalty (``penalty``: ψ ≈ ½ φ² for
+φ < −δ, a cubic blend on [−δ, 0], ψ = 0 for φ ≥ 0):
 
     E_k = κ_k w ψ(φ),
     ∇E  = κ (ψ ∇w + w ψ' ∇φ),
@@ -40,10 +40,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from brace_cli.mechanics.energies.contact import penalty
-
 __all__ = [
     "FieldJet",
+    "penalty",
     "contact_penalty",
     "triangle_rule",
     "surface_quadrature",
@@ -66,8 +65,28 @@ class FieldJet(NamedTuple):
     pd1: np.ndarray | None = None
 
 
+def penalty(phi, delta):
+    """Penalty ψ(φ) per unit κ w, for φ < 0, with its first two derivatives (the paper's Eq. 2).
+
+    delta = 0: ψ = ½ φ² (C¹: ψ'' jumps at φ = 0). delta > 0: ψ'' ramps linearly from 0 at φ = 0
+    to 1 at φ = −δ, so ψ is C² with a Lipschitz ψ'' and the equilibrium x(p) is C¹ even when a
+    quadrature point sits exactly at the contact boundary:
+        −δ ≤ φ < 0:  ψ = −φ³/(6δ),            ψ' = −φ²/(2δ),   ψ'' = −φ/δ
+        φ < −δ:      ψ = ½(φ + δ/2)² + δ²/24,  ψ' = φ + δ/2,    ψ'' = 1
+    (the quadratic penalty shifted by δ/2; pressure = −k_c ψ').
+    """
+    phi = np.asarray(phi, float)
+    if delta <= 0:
+        return 0.5 * phi * phi, phi, np.ones_like(phi)
+    ramp = phi >= -delta
+    psi = np.where(ramp, -phi ** 3 / (6 * delta), 0.5 * (phi + delta / 2) ** 2 + delta ** 2 / 24)
+    dpsi = np.where(ramp, -phi ** 2 / (2 * delta), phi + delta / 2)
+    d2psi = np.where(ramp, -phi / delta, 1.0)
+    return psi, dpsi, d2psi
+
+
 def contact_penalty(phi, delta):
-    """(ψ, ψ', ψ'') of ``contact.penalty`` for φ < 0, and exactly 0 for φ ≥ 0."""
+    """(ψ, ψ', ψ'') of ``penalty`` for φ < 0, and exactly 0 for φ ≥ 0."""
     phi = np.asarray(phi, float)
     out = [np.zeros_like(phi) for _ in range(3)]
     neg = phi < 0
@@ -174,12 +193,13 @@ def density_derivatives(phi, w, kappa, delta, order=2, design=True):
     return out
 
 
-def frame_pullback(e1, e2, x, o, u, epd1=None):
+def frame_pullback(e1, e2, x, o, u, epd1=None, sum_ff=False):
     """Chain rule from ℓ to (x, o, u_1, u_2, u_3) (module doc), vectorised over points.
 
     e1 (n,3), e2 (n,3,3) or None: ∂E/∂ℓ, ∂²E/∂ℓ²; x (n,3); o (3,); u (3,3) rows u_i; epd1
     (n,P,3). Returns grad_x (n,3), grad_f (n,4,3) [o, u_1, u_2, u_3] and, with e2, H_xx (n,3,3),
-    H_xf (n,3,12), H_ff (n,12,12) and, with epd1, pgrad_x (n,P,3), pgrad_f (n,P,4,3):
+    H_xf (n,3,12), H_ff (n,12,12) (with `sum_ff`: its sum over the points, (12,12)) and, with epd1,
+    pgrad_x (n,P,3), pgrad_f (n,P,4,3):
 
         grad_x = Uᵀ e1,   grad_o = −grad_x,   grad_{u_j} = e1_j r,
         H_xx = Uᵀ e2 U,   H_{x,u_j} = (Uᵀ e2)_{:,j} rᵀ + e1_j I,   H_{u_i,u_j} = e2_ij r rᵀ,
@@ -201,13 +221,21 @@ def frame_pullback(e1, e2, x, o, u, epd1=None):
     Hxu = Ue2[:, :, :, None] * r[:, None, None, :]  # (n, 3 x-comp, j, 3 u_j-comp)
     Hxu = Hxu + e1[:, None, :, None] * np.eye(3)[None, :, None, :]
     Hxf = np.concatenate([-Hxx, Hxu.reshape(n, 3, 9)], axis=2)
-    Huu = e2[:, :, None, :, None] * r[:, None, :, None, None] * r[:, None, None, None, :]  # (n,i,3,j,3)
-    Hff = np.empty((n, 12, 12))
-    Hff[:, :3, :3] = Hxx
-    Hou = -Hxu.reshape(n, 3, 9)
-    Hff[:, :3, 3:] = Hou
-    Hff[:, 3:, :3] = np.swapaxes(Hou, 1, 2)
-    Hff[:, 3:, 3:] = Huu.reshape(n, 9, 9)
+    if sum_ff:  # Σ_k H_ff: the sums first (the o and u blocks of every point are never formed)
+        Hff = np.empty((12, 12))
+        Hff[:3, :3] = Hxx.sum(0)
+        Hou = -Hxu.reshape(n, 3, 9).sum(0)
+        Hff[:3, 3:], Hff[3:, :3] = Hou, Hou.T
+        rr = r[:, :, None] * r[:, None, :]                                              # (n,3,3)
+        Hff[3:, 3:] = np.tensordot(e2, rr, axes=([0], [0])).transpose(0, 2, 1, 3).reshape(9, 9)
+    else:
+        Huu = e2[:, :, None, :, None] * r[:, None, :, None, None] * r[:, None, None, None, :]  # (n,i,3,j,3)
+        Hff = np.empty((n, 12, 12))
+        Hff[:, :3, :3] = Hxx
+        Hou = -Hxu.reshape(n, 3, 9)
+        Hff[:, :3, 3:] = Hou
+        Hff[:, 3:, :3] = np.swapaxes(Hou, 1, 2)
+        Hff[:, 3:, 3:] = Huu.reshape(n, 9, 9)
     out.update(H_xx=Hxx, H_xf=Hxf, H_ff=Hff)
     if epd1 is not None:
         pgx = epd1 @ U
