@@ -202,11 +202,12 @@ def kernel(ell, side, sj, ej, dh, dV, dd, eb0, ec0, eb1, ec1, geo, c, t0, hs, sp
            keep, count, phi0, phi1, phi2, w0, w1, w2):
     """Per point n: keep[n] (w > 0, and φ < 0 if active_only); φ and w with their ℓ-derivatives
     up to `order` (0..2) of the kept points, packed (row m: the m-th kept point; count[0] of
-    them). ell (n,3) frame coordinates; side (n,) ±1; the design along the height: sj, ej (n,4) the ȳ-jets of s and e, or (if dh is not empty) the `rounded` form of the values
-    dV (K,2) at the heights dh with blend half-widths dd, evaluated here; eb0, ec0 (eb1, ec1) the
-    left (right) half's front-edge angle side·θ_e(ȳ) as a piecewise polynomial; geo = (c, z0,
-    y_b, y_t, δ_r, Δ_f, Δ_s, the edge angle's minimum); c the coefficients of R̄, t0, hs, spans
-    its knots (θ, ȳ), M (4, k+1, k+1) the monomial forms of the uniform B-spline."""
+    them). ell (n,3) frame coordinates; side (n,) ±1; the design along the height: sj, ej (n,4)
+    the ȳ-jets of s and e, or (if dh is not empty) the `rounded` form of the values dV (K,2) at
+    the heights dh with blend half-widths dd, evaluated here; eb0, ec0 (eb1, ec1) the left
+    (right) half's front-edge angle side·θ_e(ȳ) as a piecewise polynomial; geo = (c, z0, y_b,
+    y_t, δ_r, Δ_f, Δ_s, the edge angle's minimum); c the coefficients of R̄, t0, hs, spans its
+    knots (θ, ȳ), M (4, k+1, k+1) the monomial forms of the uniform B-spline."""
     cx, z0, yb, yt, dr, dfr, dsm, emin = geo[0], geo[1], geo[2], geo[3], geo[4], geo[5], geo[6], geo[7]
     DJ, DA, DB, S4, TE = np.zeros((4, 2)), np.zeros((4, 2)), np.zeros((4, 2)), np.zeros(4), np.zeros(3)
     k = M.shape[1] - 1
