@@ -12,6 +12,7 @@ from literature import WILKE_MOMENT_NM, WILKE_ROM_DEG
 from scipy.spatial import cKDTree
 
 from brace_cli.anatomy.cobb import cobb_angle
+from brace_cli.anatomy.joints import age_factor
 from brace_cli.anatomy.subject import load_subject
 from brace_cli.anatomy.synthetic import VERTEBRAE, anatomy_config, build_anatomy
 from brace_cli.geometry.grid import GRID_M, snap
@@ -293,8 +294,11 @@ def test_joints(s):
     np.testing.assert_allclose(Fr @ np.swapaxes(Fr, 1, 2), np.tile(np.eye(3), (nj, 1, 1)),
                                atol=1e-10)
     np.testing.assert_allclose(np.linalg.det(Fr), 1.0, atol=1e-10)
-    # row 1 along the spine (up-ish) and row 2 anterior-ish
-    assert np.all(Fr[:, 1, 1] > 0.7) and np.all(Fr[:, 2, 2] > 0.7)
+    # row 1 along the spine (up-ish) and row 2 anterior-ish; the costovertebral joints have the
+    # rib-neck frame (row 2 from the tubercle to the head, posterolateral at ~45 deg; docs/anatomy.md)
+    cv = np.array(A.joint_kind) == "costovertebral"
+    assert np.all(Fr[~cv, 1, 1] > 0.7) and np.all(Fr[~cv, 2, 2] > 0.7)
+    assert np.all(Fr[cv, 1, 1] > 0.7) and np.all(Fr[cv, 2, 2] > 0.6)
     assert np.all(winding(A.joint_anchor, A.skin_vertices, A.skin_faces) > 0.5)
     spinal = np.isin(A.joint_kind, ["intervertebral", "lumbosacral", "costovertebral"])
     # spinal joints are stiff in translation; costal cartilage is deliberately soft
@@ -333,8 +337,9 @@ ROTATION_INDEX = {"flexion_extension": 0, "axial_rotation": 1, "lateral_bending"
 def test_thoracic_stiffness_gives_the_in_vitro_range(axis, region):
     """A single joint of rotational stiffness k under ±M turns by ±M/k: the full range 2M/k of
     every thoracic intervertebral joint at Wilke's M = 7.5 N·m inside the range Wilke et al. 2017
-    report for its region (the published values, tests/literature.py; not the code's formula)."""
-    A = build(COHORT[0])
+    report for its region (the published values, tests/literature.py; not the code's formula).
+    The specimens are adult: the joints without the subject's age factor."""
+    A = build_anatomy(COHORT[0], {**DEFAULTS, "joints": {**DEFAULTS["joints"], "scale_with_age": False}})
     segments, (lo, hi) = WILKE_ROM_DEG[(axis, region)]
     iv = [i for i, k in enumerate(A.joint_kind) if k == "intervertebral"]
     rom = {f"{A.bone_names[A.joint_bone_a[i]]}-{A.bone_names[A.joint_bone_b[i]]}":
@@ -376,7 +381,12 @@ def test_per_part_modules_build_the_single_module_anatomy(single_module, pipelin
     """Every field of the Anatomy of S1-S5 bit for bit as the single-module builder made it;
     the mesh's input (skin vertices, sample points) is that builder's snapped to the grid."""
     path = None if pipeline == "default" else ROOT / "pipelines" / f"{pipeline}.yaml"
-    cfg = load_pipeline(path)["anatomy"]
+    # the joints of that builder: costovertebral frames of the vertebrae, no intercostal joints,
+    # adult stiffnesses
+    cfg = load_pipeline(path, {"anatomy.joints.costovertebral_frame": "vertebra",
+                               "anatomy.joints.intercostal_k_trans_N_per_m": [0.0, 0.0, 0.0],
+                               "anatomy.joints.intercostal_k_rot_Nm_per_rad": [0.0, 0.0, 0.0],
+                               "anatomy.joints.scale_with_age": False})["anatomy"]
     for sid in ("S1", "S2", "S3", "S4", "S5"):
         s = load_subject(ROOT / "subjects" / f"{sid}.yaml")[0]
         new, old = _fields(build_anatomy(s, cfg)), _fields(single_module.build_anatomy(s, cfg))
@@ -408,7 +418,7 @@ def test_no_code_default_for_an_anatomy_key():
     for path in sorted((ROOT / "brace_cli").rglob("*.py")):
         tree = ast.parse(path.read_text())
         allowed = {id(node.value) for node in ast.walk(tree) if isinstance(node, ast.Assign)
-                   and [getattr(t, "id", None) for t in node.targets] == ["RECOMMENDED_JOINTS"]}
+                   and [getattr(t, "id", None) for t in node.targets] == ["ISOTROPIC_JOINTS"]}
         for node in ast.walk(tree):
             if isinstance(node, ast.Dict) and id(node) not in allowed:
                 found += [(path.name, k.lineno, k.value) for k in node.keys
@@ -421,7 +431,7 @@ def test_no_code_default_for_an_anatomy_key():
                 args = node.args.args[len(node.args.args) - len(node.args.defaults):] + node.args.kwonlyargs
                 found += [(path.name, node.lineno, a.arg) for a in args if a.arg in keys]
     assert not found, f"code defaults for pipeline keys (give them in pipelines/default.yaml): {found}"
-    for k, v in fx.RECOMMENDED_JOINTS.items():
+    for k, v in fx.ISOTROPIC_JOINTS.items():
         assert k in DEFAULTS["joints"] and v != DEFAULTS["joints"][k], k
 
 
@@ -442,3 +452,49 @@ def test_build_anatomy_without_a_pipeline_uses_the_pipeline_defaults():
     np.testing.assert_array_equal(a.sample_points, b.sample_points)
     np.testing.assert_array_equal(a.joint_k_rotation, b.joint_k_rotation)
     assert anatomy_config() == DEFAULTS
+
+
+def test_age_factor_scales_every_joint():
+    """Joint stiffness x age factor: Meijer et al. 2010 as tabulated in the pipeline (0.714 at 10
+    years, 0.905 at 14, 1 from 18), linear between, held outside; adult values without an age or
+    with the scaling off; every joint of a 12-year-old is the adult's times the factor exactly."""
+    j = DEFAULTS["joints"]
+    assert age_factor(10.0, j) == pytest.approx(0.714) and age_factor(14.0, j) == pytest.approx(0.905)
+    assert age_factor(12.0, j) == pytest.approx(0.5 * (0.714 + 0.905))
+    assert age_factor(8.0, j) == pytest.approx(0.714) and age_factor(25.0, j) == 1.0
+    assert age_factor(None, j) == 1.0 and age_factor(float("nan"), j) == 1.0
+    assert age_factor(10.0, {**j, "scale_with_age": False}) == 1.0
+    s = dict(COHORT[0], age_years=12.0)
+    adult = build_anatomy({k: v for k, v in s.items() if k != "age_years"}, anatomy_config(None))
+    young = build_anatomy(s, anatomy_config(None))
+    f = age_factor(12.0, j)
+    assert np.array_equal(young.joint_k_rotation, f * adult.joint_k_rotation)
+    assert np.array_equal(young.joint_k_translation, f * adult.joint_k_translation)
+    assert np.array_equal(young.joint_frame, adult.joint_frame)
+
+
+def test_rib_neck_frame_and_intercostal_joints():
+    """Costovertebral row 2 is the unit vector from the rib's tubercle (its first arc point) to its
+    head; intercostal joints tie rib k to rib k+1 of the same side at the midpoint of their most
+    lateral samples."""
+    A = build(COHORT[0])
+    kinds = np.array(A.joint_kind)
+    cv = np.flatnonzero(kinds == "costovertebral")
+    ic = np.flatnonzero(kinds == "intercostal")
+    assert len(ic) == 22
+    names = A.bone_names
+    for j in cv:
+        head = A.joint_anchor[j]
+        assert np.allclose(head, A.rest_translation[A.joint_bone_b[j]])
+        row2 = A.joint_frame[j, 2]
+        # the tubercle lies behind and lateral of the head: row 2 points forward and medially
+        assert row2[2] > 0 and np.sign(row2[0]) == (1.0 if names[A.joint_bone_b[j]].endswith("_R") else -1.0)
+    for j in ic:
+        a, b = names[A.joint_bone_a[j]], names[A.joint_bone_b[j]]
+        ka, kb = int(a[3:].split("_")[0]), int(b[3:].split("_")[0])
+        assert kb == ka + 1 and a[-1] == b[-1]
+        lat = []
+        for bone in (A.joint_bone_a[j], A.joint_bone_b[j]):
+            P = A.sample_points[A.sample_bone == bone]
+            lat.append(np.abs(P[:, 0] - A.rest_translation[bone, 0]).max())
+        assert abs(abs(A.joint_anchor[j, 0] - A.rest_translation[A.joint_bone_a[j], 0])) < max(lat) + 0.01
