@@ -3,10 +3,12 @@ uncalibrated chain and side-bending radiographs at the cohort's mean flexibility
 ±1 std (0.39), each calibrated, then init-brace and optimize on the CAL.h5.
 
     python benchmarks/flexibility_variants.py OUT_DIR S1 S2 S3 S4 S5   (about 20 min)
+    VARIANTS=stiff,flexible python benchmarks/flexibility_variants.py OUT_DIR S2   (a subset)
 
-Writes OUT_DIR/flexibility_variants.csv and the stage files. Flexibility values: the
+Writes OUT_DIR/flexibility_variants_<subjects>.csv and the stage files. Flexibility values: the
 Chulalongkorn cohort (docs/personalisation.md): standing 32.9°, side bending 17.9 ± 12.7°."""
 import csv
+import os
 import sys
 import time
 from pathlib import Path
@@ -22,7 +24,10 @@ COLUMNS = ["subject", "variant", "flexibility", "bending_cobb_deg", "factor", "c
 def variants(d, sid, w):
     mesh = bc.mesh(ROOT / f"subjects/{sid}.yaml").save(d / f"{sid}_mesh.h5")
     rest = mesh.metrics["cobb_rest_deg"]
+    chosen = os.environ.get("VARIANTS", "uncalibrated,stiff,mean,flexible").split(",")
     for variant, f in (("uncalibrated", None), ("stiff", MEAN - STD), ("mean", MEAN), ("flexible", MEAN + STD)):
+        if variant not in chosen:
+            continue
         src, factor, fitted, bend = d / f"{sid}_mesh.h5", 1.0, "", ""
         if f is not None:
             bend = rest * (1 - f)
@@ -41,7 +46,7 @@ def variants(d, sid, w):
 def main(out, subjects):
     d = Path(out)
     d.mkdir(parents=True, exist_ok=True)
-    with open(d / "flexibility_variants.csv", "w", newline="") as f:
+    with open(d / f"flexibility_variants_{'_'.join(subjects)}.csv", "w", newline="") as f:
         w = csv.writer(f, lineterminator="\n")
         w.writerow(COLUMNS)
         for sid in subjects:
