@@ -3,6 +3,7 @@ gradcheck's 1 is in test_taylor.py): the real CLI in a subprocess where the proc
 the point, the in-process click runner where a function has to be replaced (70). Each failure is
 one line on stderr, no traceback, and leaves no output file.
 """
+import fcntl
 import os
 import signal
 import subprocess
@@ -98,8 +99,14 @@ def test_130_interrupted(coarse_s1, tmp_path):
     """SIGINT (Ctrl-C) in the middle of an optimisation's first Newton solve: code 130, one line,
     no output file."""
     out = tmp_path / "opt.h5"
+    # a one-page pipe: the child blocks once it is 4 KB of log ahead of this reader, so on a loaded
+    # machine it cannot finish the optimisation before the signal arrives
+    r, w = os.pipe()
+    fcntl.fcntl(w, fcntl.F_SETPIPE_SZ, 4096)
     p = subprocess.Popen(BRACE + ["-v", "optimize", str(coarse_s1 / "sim.h5"), "-o", str(out)], cwd=ROOT,
-                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+                         stdout=subprocess.DEVNULL, stderr=w)
+    os.close(w)
+    p.stderr = os.fdopen(r, "r")
     seen = []
     try:
         for line in p.stderr:
