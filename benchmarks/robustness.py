@@ -236,7 +236,8 @@ def write_markdown(path, rows, command, total_s):
             "*Converged*: exit 0, residual max-norm ≤ `solver.tolerance_N` (1 mN), no NaN/inf in any dataset "
             "or attribute of `sim.h5`. *Not converged*: exit 5 with a one-line message and no output file. "
             "Iterations are Newton iterations (summed over the legs of a continuation, if one was needed); "
-            "wall time is that of `brace simulate` (a fresh process: imports, model build, solve, write) on a shared machine.", "",
+            "wall time is that of `brace simulate` (a fresh process: imports, model build, solve, write) on a "
+            "shared machine.", "",
             "| case | settings | tets | outcome | Newton it. | residual (N) | Cobb rest → braced (°) | force (N) "
             "| NaN/inf-free | simulate wall (s) |",
             "| --- | --- | ---: | --- | ---: | ---: | --- | ---: | --- | ---: |"]
