@@ -49,6 +49,7 @@ class Trunk:
     region_names: list = None          # ["trunk", ...] (anatomy/regions.py)
     tissue_mu: np.ndarray = None       # (nt,) Lamé μ per tet [Pa] (None: `material` alone)
     tissue_lambda: np.ndarray = None   # (nt,) Lamé λ per tet [Pa]
+    calibration: dict = None  # per-patient scales (/calibration: names, scales, history, attrs)
 
     @property
     def n_bones(self):
@@ -156,6 +157,9 @@ def write_trunk(f, t: Trunk, dims):
     write_group(f, "joints", {"bone_a": t.joint_bone_a, "bone_b": t.joint_bone_b, "anchor": t.joint_anchor,
                               "frame": t.joint_frame, "k_translation_N_per_m": t.joint_k_translation,
                               "k_rotation_Nm_per_rad": t.joint_k_rotation, "kind": t.joint_kind}, dims)
+    if t.calibration:
+        c = t.calibration
+        write_group(f, "calibration", {k: c[k] for k in ("names", "scales", "history")}, dims, attrs=c["attrs"])
 
 
 def read_trunk(f, dims=None):
@@ -165,6 +169,10 @@ def read_trunk(f, dims=None):
     skin, bones = read_group(f, "skin", dims), read_group(f, "bones", dims)
     spine, tissue = read_group(f, "spine", dims), read_group(f, "tissue", dims)
     joints = read_group(f, "joints", dims)
+    calibration = read_group(f, "calibration", dims, optional=True)
+    if calibration is not None:
+        calibration["names"] = list(calibration["names"])
+        calibration["attrs"] = calibration.pop("attrs")
     return Trunk(
         subject=subject_record(subject["yaml"], subject["attrs"]), subject_yaml=subject["yaml"],
         skin_vertices=skin["vertices"], skin_faces=skin["faces"],
@@ -178,7 +186,7 @@ def read_trunk(f, dims=None):
         joint_frame=joints["frame"], joint_k_translation=joints["k_translation_N_per_m"],
         joint_k_rotation=joints["k_rotation_Nm_per_rad"], joint_kind=list(joints["kind"]),
         sample_points=bones.get("sample_points"), sample_bone=bones.get("sample_bone"),
-        geometry=read_attrs(f, "subject/geometry") or None,
+        geometry=read_attrs(f, "subject/geometry") or None, calibration=calibration,
         **_per_tet_material(tissue, read_attrs(f, "tissue/material")),
     )
 
