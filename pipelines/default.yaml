@@ -117,6 +117,16 @@ objective:
   reference_cobb_fraction: 0.75
   reference_force_N: 250.0
   reference_area_m2: 0.02
+  # L = sum of the terms of weight > 0 (docs/objective.md, "Objective terms"); the paper's L is cobb + contact
+  terms:
+    cobb: {weight: 1.0}                           # w (Psi/Psi0)^2
+    contact: {weight: 1.0}                        # w lambda 2 k_c W_contact
+    apical_rotation: {weight: 0.0, target_fraction: 0.0}  # w ((psi - t psi_rest)/max(|psi_rest|, 1 deg))^2
+    kyphosis: {weight: 0.0, band_deg: 5.0}        # w (max(0, |K - K_rest| - b)/b)^2, T4-T12
+    lordosis: {weight: 0.0, band_deg: 5.0}        # the same, L1-L5
+    peak_pressure: {weight: 0.0, limit_kPa: 60.0} # w (max(0, P_q - limit)/limit)^2, P_q the p-norm below
+  # smooth peak pressure P_q = 1 kPa (sum_k a_k (p_k/1 kPa)^q / area)^(1/q) over the skin's contact points
+  pressure_norm: {order: 8.0, area_m2: 1.0e-4}
 
 optimizer:
   max_iterations: 30           # L-BFGS-B iterations

@@ -20,11 +20,14 @@ import numpy as np
 
 from brace_cli.anatomy.cobb import cobb_angle, cobb_angle_fixed
 from brace_cli.design.equilibrium import Equilibrium
+from brace_cli.design.metrics import SPINE_MEASURES, contact_sum, identity, power
+from brace_cli.design.objective_terms import configured_terms
 from brace_cli.errors import InputError
 from brace_cli.mechanics.sensitivity import adjoint_gradient, energy_parameter_gradient
 from brace_cli.mechanics.sparse import sum_rows
 
 CONTACT = "contact"  # the term whose energy L_contact measures
+PRESSURE_UNIT = 1e3  # Pa: the p-norm's integrand (p/1 kPa)^q stays far from overflow
 ENERGY_TERMS = ("tissue", "joints", "contact", "strap", "reg")  # written as metrics W_<name>_J
 
 
@@ -41,25 +44,37 @@ def objective_lambda(cfg):
 
 
 class Objective:
-    """L(Ψ, W_contact) = (Ψ/Ψ0)² + λ 2 k_c W_contact of one model; Ψ0 its rest Cobb angle."""
+    """L = Σ_t ℓ_t(m_t) of one model (design/objective_terms.py): by default the paper's
+    (Ψ/Ψ0)² + λ 2 k_c W_contact, Ψ0 its rest Cobb angle; `extra` terms (e.g. the Pareto stage's
+    constraints) are added to those of `objective.terms`."""
 
-    def __init__(self, model):
+    def __init__(self, model, extra=()):
+        o = model.cfg["objective"]
         self.lam = objective_lambda(model.cfg)
         self.k_c = float(model.cfg["contact"]["k_contact_N_per_m3"])
-        self.contact_weight = self.lam * 2 * self.k_c  # ∂L/∂W_contact
+        self.contact_weight = self.lam * 2 * self.k_c  # ∂L/∂W_contact of the paper's L
         t = model.trunk
         self.psi0, _, _ = cobb_angle(t.rest_rotation[t.spine_bone_index], t.endplate_sup, t.endplate_inf)
         if math.degrees(self.psi0) < 1.0:
             source = model.source or t.subject.get("id", "subject")
             raise InputError(source, "subject curve.cobb_deg",
                              f"rest Cobb angle {math.degrees(self.psi0):.2f} deg is below 1 deg: nothing to correct")
+        self.rest = model.rest_measures()
+        self.pressure_order = float(o["pressure_norm"]["order"])
+        self.pressure_area = float(o["pressure_norm"]["area_m2"])
+        self.terms = configured_terms(o["terms"], self.psi0, self.contact_weight, self.rest) + list(extra)
+        self.measures = tuple(dict.fromkeys(t.measure for t in self.terms))
 
-    def value(self, psi, energies):
-        """L for the Cobb angle psi (rad) and the term energies (name -> J) of an evaluation."""
-        return (psi / self.psi0) ** 2 + self.contact_weight * energies.get(CONTACT, 0.0)
+    def value(self, m):
+        """L at the measures m (name -> value, internal units) of an evaluation."""
+        return sum(t.fn(m[t.measure])[0] for t in self.terms)
 
-    def dvalue_dpsi(self, psi):
-        return 2 * psi / self.psi0 ** 2
+    def slopes(self, m):
+        """∂L/∂m per measure."""
+        out = {}
+        for t in self.terms:
+            out[t.measure] = out.get(t.measure, 0.0) + t.fn(m[t.measure])[1]
+        return out
 
 
 class ReducedObjective:
@@ -68,9 +83,9 @@ class ReducedObjective:
     `equilibrium` (design/equilibrium.Equilibrium) solves and caches; `objective` is the formula.
     """
 
-    def __init__(self, model, settings=None):
+    def __init__(self, model, settings=None, extra=()):
         self.model = model
-        self.objective = Objective(model)
+        self.objective = Objective(model, extra)
         self.equilibrium = Equilibrium(model, settings)
         self.point = None  # (state, ends) of the last `__call__`
 
@@ -103,46 +118,104 @@ class ReducedObjective:
         """L at an equilibrium; the end vertebrae default to the current maximising pair."""
         ends = self.end_vertebrae(state) if ends is None else ends
         ev = self.equilibrium.evaluation(state)
-        return self.objective.value(self._cobb(ev, ends)[0], ev.energies)
+        return self.objective.value(self.measures(ev, ends, self.objective.measures))
+
+    # -- the measures L reads (design/objective_terms.py), at an evaluation ----------------------
+    def measures(self, ev, ends, names):
+        """{name: value} (internal units) of the measures `names` at evaluation `ev`."""
+        return {name: self._measure(ev, ends, name) for name in names}
+
+    def _contact_sum(self, c_ev, name, gradient=False, design=False):
+        """The pressure p-norm P_q (Pa) or the total force (N) by `metrics.contact_sum`, with its
+        quantity rows and design partial on request (S = 0: P_q = 0 with zero derivatives)."""
+        obj, c = self.objective, self.model.contact
+        if name == "force":
+            return contact_sum(c, c_ev, identity, gradient, design)
+        q = obj.pressure_order
+        out = contact_sum(c, c_ev, power(q, PRESSURE_UNIT), gradient, design)
+        S = out[0] if isinstance(out, tuple) else out
+        P = PRESSURE_UNIT * (S / obj.pressure_area) ** (1 / q) if S > 0 else 0.0
+        if not isinstance(out, tuple):
+            return P
+        k = P / (q * S) if S > 0 else 0.0  # dP/dS
+        rest = [(idx, None if g is None else k * g) for idx, g in out[1:2]] if gradient else []
+        return (P, *rest, *([k * out[-1]] if design else []))
+
+    def _measure(self, ev, ends, name):
+        if name == "cobb":
+            return self._cobb(ev, ends)[0]
+        if name == "contact":
+            return ev.energies.get(CONTACT, 0.0)
+        if name in SPINE_MEASURES:
+            return self.model.spine.value(name, ev.Y)
+        c_ev = ev.term_evals.get(CONTACT)
+        return 0.0 if c_ev is None else self._contact_sum(c_ev, name)
+
+    def _add_gradient(self, ev, ends, name, slope, gLy, dLdp):
+        """gLy += slope ∂m/∂y, dLdp += slope ∂m/∂p of measure `name` (in place)."""
+        sysm = self.model.system
+        if name == "cobb":
+            _, (qs, dsup), (qi, dinf) = self._cobb(ev, ends)
+            gLy[qs] += slope * dsup
+            gLy[qi] += slope * dinf
+            return
+        if name in SPINE_MEASURES:
+            gLy += slope * self.model.spine.gradient(name, ev.Y)[1]
+            return
+        c_ev = ev.term_evals.get(CONTACT)
+        if c_ev is None:
+            return
+        if name == "contact":
+            if c_ev.grad_index is not None and len(c_ev.grad_index):
+                gLy += sum_rows(c_ev.grad_index, slope * c_ev.grad, len(gLy))
+            if sysm.n_parameters:
+                dLdp += slope * energy_parameter_gradient(sysm, ev, (CONTACT,))
+            return
+        _, (idx, g), dp = self._contact_sum(c_ev, name, gradient=True, design=sysm.n_parameters > 0)
+        if g is not None and len(idx):
+            gLy += sum_rows(idx, slope * g, len(gLy))
+        dLdp += slope * dp
 
     def gradient(self, state, ends=None):
         """(L, dL/dp) at an equilibrium `state` by the adjoint method."""
         ends = self.end_vertebrae(state) if ends is None else ends
         sysm, obj = self.model.system, self.objective
         ev = self.equilibrium.evaluation(state)
-        # ∂L/∂y: Cobb through the two end-vertebra endplate vectors, contact through W_contact
-        psi, (qs, dsup), (qi, dinf) = self._cobb(ev, ends)
-        dL_dpsi = obj.dvalue_dpsi(psi)
-        gLy = np.zeros_like(ev.gy)
-        gLy[qs] += dL_dpsi * dsup
-        gLy[qi] += dL_dpsi * dinf
-        c_ev = ev.term_evals.get(CONTACT)
-        wc = obj.contact_weight
-        if c_ev is not None and c_ev.grad_index is not None and len(c_ev.grad_index):
-            gLy += sum_rows(c_ev.grad_index, wc * c_ev.grad, len(gLy))
-        L = obj.value(psi, ev.energies)
+        m = self.measures(ev, ends, obj.measures)
+        gLy = np.zeros_like(ev.gy)  # ∂L/∂y: each measure through its quantities
+        dLdp = np.zeros(sysm.n_parameters)  # ∂L/∂p at fixed DoFs
+        for name, slope in obj.slopes(m).items():
+            self._add_gradient(ev, ends, name, slope, gLy, dLdp)
+        L = obj.value(m)
         if sysm.n_parameters == 0:
             return L, np.zeros(0)
-        dLdp = wc * energy_parameter_gradient(sysm, ev, (CONTACT,))
         return L, adjoint_gradient(sysm, ev, gLy, dLdp)
 
     def metrics(self, state):
         """Cobb angle (free end vertebrae), force, peak pressure, strap tension, energies,
-        objective at a state: the /metrics attributes."""
+        objective, the spine measures braced and at rest at a state: the /metrics attributes."""
         t = self.model.trunk
         psi, i, j = cobb_angle(state.R[t.spine_bone_index], t.endplate_sup, t.endplate_inf)
         ev = self.equilibrium.evaluation(state)  # total_force and pressure read this evaluation
+        m = self.measures(ev, (i, j), self.objective.measures)
         out = {"cobb_rest_deg": math.degrees(self.objective.psi0), "cobb_deg": math.degrees(psi),
                "cobb_upper_end": t.spine_names[i], "cobb_lower_end": t.spine_names[j],
                "total_force_N": self.total_force(),
-               "objective": self.objective.value(psi, ev.energies),
+               "objective": self.objective.value(m),
                "residual_N": float(np.max(np.abs(ev.grad))) if ev.grad.size else 0.0}
         c = self.contact_record()
         if c is not None:
             out["peak_pressure_kPa"] = float(c["pressure_Pa"].max(initial=0.0)) / 1e3
+            out["peak_pressure_pnorm_kPa"] = self._contact_sum(ev.term_evals[CONTACT], "pressure_norm") / 1e3
             out["strap_tension_N"] = float(self.model.strap.tensions(ev.Y).max(initial=0.0))
         for name in ENERGY_TERMS:
             out[f"W_{name}_J"] = float(ev.energies.get(name, 0.0))
+        if self.model.spine is not None:
+            braced = self.model.spine.values(ev.Y)
+            for name, value in braced.items():
+                unit, k = ("mm", 1e3) if name == "trunk_shift" else ("deg", 180 / math.pi)
+                out[f"{name}_{unit}"] = k * value
+                out[f"{name}_rest_{unit}"] = k * self.objective.rest[name]
         return out
 
     # -- the contact's results in the last equilibrium's (or metrics') evaluation -----------

@@ -12,6 +12,7 @@ from brace_cli.brace.design_map import DesignInterpolation
 from brace_cli.brace.geometry import regularization_stiffness, resolve_brace_config
 from brace_cli.brace.kinematics import BraceMap
 from brace_cli.brace.surface import fit_reference_shell
+from brace_cli.design.metrics import SpineMeasures
 from brace_cli.design.terms import ContactTerm, JointTerm, LoadTerm, RegTerm, StrapTerm, TissueTerm
 from brace_cli.errors import ConfigError
 from brace_cli.mechanics.energies.gap_contact import triangle_rule
@@ -24,7 +25,8 @@ class Model:
     """The scene's System plus everything needed to read results back out.
 
     Attributes: system, layout, Q; trunk, cfg, with_tissue, with_brace; q_sup, q_inf (the
-    endplate directions of the spine's vertebrae); with a brace (else None): brace (its stage-file
+    endplate directions of the spine's vertebrae); spine (design/metrics.SpineMeasures, None for a
+    scene without the whole spine and the pelvis); with a brace (else None): brace (its stage-file
     dict), brace_map, interpolation (the design's `DesignInterpolation`), contact and strap (its
     terms); source: the file the model was read from, for messages (set by the reader; None).
     """
@@ -67,6 +69,7 @@ class Model:
         self.q_inf = Q.add_bone(spine, trunk.endplate_inf, vector=True)
         if self.with_brace:
             terms += self._brace_terms(Q, layout, node_q)
+        self.spine = SpineMeasures.of(Q, trunk)  # the clinical measures' quantities (design/metrics.py)
         Q.finalize()
         self.layout, self.Q = layout, Q
         self.system = System(layout, Q, terms, node_bone, node_local)
@@ -113,6 +116,10 @@ class Model:
         nodes = t.nodes if self.with_tissue else np.zeros((0, 3))
         return State(np.zeros(self.layout.n_mapped), t.rest_translation.copy(),
                      t.rest_rotation.copy(), nodes.copy())
+
+    def rest_measures(self):
+        """The spine measures (rad, m) of the rest state ({} without `spine`)."""
+        return {} if self.spine is None else self.spine.values(self.Q.values(self.rest_state()))
 
     def set_design(self, p):
         """Move the brace (and every term) to design p."""
