@@ -28,6 +28,7 @@ __version__ = "0.1.0"
 _API = {
     "mesh": "brace_cli.stages.mesh", "init_brace": "brace_cli.stages.init_brace",
     "simulate": "brace_cli.stages.simulate", "optimize": "brace_cli.stages.simulate",
+    "pareto": "brace_cli.stages.pareto", "ParetoStage": "brace_cli.stages.objects",
     "load": "brace_cli.stages.objects", "MeshStage": "brace_cli.stages.objects",
     "BraceStage": "brace_cli.stages.objects", "SimStage": "brace_cli.stages.objects",
     "OptStage": "brace_cli.stages.objects", "build_report": "brace_cli.report.tables",

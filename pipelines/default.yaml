@@ -136,6 +136,15 @@ optimizer:
   tolerance_N: 1.0e-8          # Newton residual of the optimiser's solves: L's round-off (~4e-3 x residual/N,
                                # relative) must stay far below ftol; one more Newton iteration than 1e-3 N
 
+# the Cobb-force front of `brace pareto` (docs/objective.md, "The Pareto front")
+pareto:
+  points: 9                    # lambda values, geometric between the two factors (default lambda at the middle)
+  lambda_factors: [3.0, 0.3333333333333333]  # first and last lambda / the objective's lambda (decreasing: the force rises)
+  gtol: null                   # L-BFGS-B's projected-gradient tolerance of every point (null: optimizer.gtol)
+  penalty_rho: 20.0            # augmented Lagrangian of the epsilon-constraint forms: penalty parameter
+  outer_iterations: 6          # ... at most this many multiplier updates
+  constraint_tolerance: 1.0e-3 # ... until the relative violation is below this and the multiplier settled
+
 gradient:
   fd_eps: 1.0e-4               # finite-difference step in design units (scale, m)
   fd_scheme: forward           # forward|central

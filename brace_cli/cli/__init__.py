@@ -77,6 +77,7 @@ COMMANDS = {
     "init-brace": ("init_brace", "Reference brace surface, straps, hinge and design space from a mesh stage file."),
     "simulate": ("simulate", "Static equilibrium: bones, tissue and (if present) the brace at design p."),
     "optimize": ("optimize", "Optimise the brace design p from the initial design, writing the history and optimum."),
+    "pareto": ("pareto", "The front of in-brace Cobb angle against total force, by continuation in λ."),
     "gradcheck": ("gradcheck", "Compare dL/dp (adjoint) with central differences; exit 1 above --tolerance."),
     "report": ("report", "Cohort tables (subjects, cobb, timing) and per-subject figures from optimisation files."),
     "export": ("export", "Export a stage file: trunk to VTU, brace to a watertight STL, brace pressure to VTU."),

@@ -48,9 +48,11 @@ class Objective:
     (Ψ/Ψ0)² + λ 2 k_c W_contact, Ψ0 its rest Cobb angle; `extra` terms (e.g. the Pareto stage's
     constraints) are added to those of `objective.terms`."""
 
-    def __init__(self, model, extra=()):
+    def __init__(self, model, extra=(), lam=None, terms=None):
+        """`lam`: λ instead of the configuration's; `terms`: {name: {key: value}} over
+        `objective.terms` (e.g. {"contact": {"weight": 0.0}})."""
         o = model.cfg["objective"]
-        self.lam = objective_lambda(model.cfg)
+        self.lam = objective_lambda(model.cfg) if lam is None else float(lam)
         self.k_c = float(model.cfg["contact"]["k_contact_N_per_m3"])
         self.contact_weight = self.lam * 2 * self.k_c  # ∂L/∂W_contact of the paper's L
         t = model.trunk
@@ -62,7 +64,8 @@ class Objective:
         self.rest = model.rest_measures()
         self.pressure_order = float(o["pressure_norm"]["order"])
         self.pressure_area = float(o["pressure_norm"]["area_m2"])
-        self.terms = configured_terms(o["terms"], self.psi0, self.contact_weight, self.rest) + list(extra)
+        cfg_terms = {k: dict(v, **(terms or {}).get(k, {})) for k, v in o["terms"].items()}
+        self.terms = configured_terms(cfg_terms, self.psi0, self.contact_weight, self.rest) + list(extra)
         self.measures = tuple(dict.fromkeys(t.measure for t in self.terms))
 
     def value(self, m):
@@ -83,9 +86,9 @@ class ReducedObjective:
     `equilibrium` (design/equilibrium.Equilibrium) solves and caches; `objective` is the formula.
     """
 
-    def __init__(self, model, settings=None, extra=()):
+    def __init__(self, model, settings=None, extra=(), lam=None, terms=None):
         self.model = model
-        self.objective = Objective(model, extra)
+        self.objective = Objective(model, extra, lam, terms)
         self.equilibrium = Equilibrium(model, settings)
         self.point = None  # (state, ends) of the last `__call__`
 

@@ -146,7 +146,8 @@ def optimize(rf, p0, bounds, method="adjoint", options=None, fd_eps=1e-4, fd_sch
     """Minimise the reduced objective `rf` over the box `bounds` from p0. Returns a dict: p,
     history rows (HISTORY_COLUMNS), message, reason (REASONS), converged (the gradient or ftol
     criterion), steps, evaluations, wall_s, last (p, state, metrics, L, gradient of the last
-    evaluation), solves, rejected, fd_retries, fd_flipped."""
+    evaluation), solves, rejected, fd_retries, fd_flipped; scale (σ of the scaled variables) and
+    hess_inv (L-BFGS-B's inverse Hessian in them, a LinearOperator; None if it stopped early)."""
     opt = options if options is not None else pipeline_defaults()["optimizer"]
     prob = DesignProblem(rf, method, fd_eps, fd_scheme, fd_solve)
     history = []
@@ -187,7 +188,9 @@ def optimize(rf, p0, bounds, method="adjoint", options=None, fd_eps=1e-4, fd_sch
                        options={"maxiter": int(opt["max_iterations"]), "maxfun": int(opt["max_evaluations"]),
                                 "gtol": float(opt["gtol"]), "ftol": float(opt["ftol"])})
         u, message, reason, steps = res.x, str(res.message), _reason(res), int(res.nit)
+        hess_inv = getattr(res, "hess_inv", None)
     except TooManyRejected as exc:  # stop at the last accepted step
+        hess_inv = None
         u, reason, steps = best["u"], "rejected", len(history) - 1
         message = f"stopped: more than {prob.max_rejected} trial designs without an equilibrium (last: {exc})"
         log.warning("%s", message)
@@ -197,4 +200,5 @@ def optimize(rf, p0, bounds, method="adjoint", options=None, fd_eps=1e-4, fd_sch
     return {"p": p, "history": np.array(history), "message": message, "reason": reason,
             "converged": reason in ("gradient", "ftol"), "steps": steps, "evaluations": prob.evaluations,
             "wall_s": time.perf_counter() - t0, "last": prob.last, "solves": rf.equilibrium.solves,
-            "rejected": prob.rejected, "fd_retries": prob.fd_retries, "fd_flipped": prob.fd_flipped}
+            "rejected": prob.rejected, "fd_retries": prob.fd_retries, "fd_flipped": prob.fd_flipped,
+            "scale": scale, "hess_inv": hess_inv}

@@ -213,6 +213,11 @@ LIMITS = {
     "optimizer.ftol": (0.0, None, False, False, ""),
     "optimizer.tolerance_N": (0.0, 1e3, True, False, "N"),
     "gradient.fd_eps": (0.0, 0.1, True, False, "design units"),
+    "pareto.points": (2, 200, False, False, ""),
+    "pareto.gtol": (0.0, None, False, False, ""),
+    "pareto.penalty_rho": (0.0, 1e8, True, False, ""),
+    "pareto.outer_iterations": (1, 100, False, False, ""),
+    "pareto.constraint_tolerance": (0.0, 1.0, True, False, ""),
 }
 COMPONENTS = ("vertebrae", "ribs", "sternum", "pelvis", "tissue", "brace")
 CHOICES = {

@@ -65,6 +65,12 @@ GROUPS = {
               "gradient": D(F, ("n_design",), optional=True)},
     "optimization": {"history": D(F, ("n_steps", "n_columns")), "columns": D(S, ("n_columns",)),
                      "design": D(F, ("n_design",))},
+    "pareto": {"kind": D(S, ("n_points",)), "lambda": D(F, ("n_points",)), "bound": D(F, ("n_points",)),
+               "cobb_deg": D(F, ("n_points",)), "force_N": D(F, ("n_points",)), "objective": D(F, ("n_points",)),
+               "peak_pressure_kPa": D(F, ("n_points",)), "kyphosis_deg": D(F, ("n_points",)),
+               "lordosis_deg": D(F, ("n_points",)), "apical_rotation_deg": D(F, ("n_points",)),
+               "designs": D(F, ("n_points", "n_design")), "steps": D(I, ("n_points",)),
+               "seconds": D(F, ("n_points",)), "converged": D(B, ("n_points",))},
 }
 
 # Attributes of the groups above: name -> dtype; required when written and read, except those
@@ -74,6 +80,7 @@ GROUP_ATTRS = {
     "brace": {"k_strap_N_per_m": F, "y_bottom_m": F, "y_top_m": F},
     "optimization": {"gradient": S, "steps": I, "evaluations": I, "solves": I, "wall_s": F, "converged": B,
                      "message": S, "reason": S, "newton_iterations_total": I, "fd_solve": S, "rejected": I},
+    "pareto": {"lambda_default": F, "default_index": I, "wall_s": F, "first_s": F},
 }
 OPTIONAL_ATTRS = {"optimization": {"solves", "newton_iterations_total", "fd_solve", "reason", "rejected"}}
 

@@ -21,7 +21,7 @@ from brace_cli.errors import StageFileError
 from brace_cli.io.atomic import atomic_path
 
 SCHEMA_VERSION = 2
-STAGES = ("mesh", "brace", "sim", "opt")
+STAGES = ("mesh", "brace", "sim", "opt", "pareto")
 ROOT_ATTRS = ("stage", "config_yaml", "input_sha256", "wall_s")
 
 

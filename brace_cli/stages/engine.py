@@ -1,5 +1,5 @@
 """The one module of stages/ that calls the design layer (`scene.Model`,
-`objective.ReducedObjective`, `optimization.optimize`, `verification.gradient_check`): a
+`objective.ReducedObjective`, `optimization.optimize`, `pareto`, `verification.gradient_check`): a
 stage's trunk, brace and configuration in; the arrays of /state,
 the metrics and the optimisation record out.
 """
@@ -13,8 +13,9 @@ from brace_cli.anatomy.trunk import tissue_material
 from brace_cli.brace.file import check_design
 from brace_cli.brace.geometry import brace_points, design_transform
 from brace_cli.brace.pressure import vertex_pressure
-from brace_cli.design.objective import ReducedObjective
+from brace_cli.design.objective import Objective, ReducedObjective
 from brace_cli.design.optimization import HISTORY_COLUMNS, DesignProblem, optimize
+from brace_cli.design.pareto import constrained, lambda_front, lambda_grid
 from brace_cli.design.scene import Model
 from brace_cli.design.verification import gradient_check
 from brace_cli.errors import ConfigError, ConvergenceError, DesignError
@@ -169,3 +170,54 @@ def check_gradient(model, eps, h0, steps):
     """The adjoint dL/dp at the model's design against central differences, with the Taylor
     remainder rates of L(p) (design.verification.GradientCheck)."""
     return gradient_check(ReducedObjective(model), eps=eps, h0=h0, steps=steps)
+
+
+# -- the Cobb-force front ----------------------------------------------------------------------
+
+#: the per-point metrics of /pareto (name in /pareto: name in the metrics)
+PARETO_METRICS = {"cobb_deg": "cobb_deg", "force_N": "total_force_N", "peak_pressure_kPa": "peak_pressure_kPa",
+                  "kyphosis_deg": "kyphosis_deg", "lordosis_deg": "lordosis_deg",
+                  "apical_rotation_deg": "apical_rotation_deg"}
+
+
+def pareto(trunk, brace, cfg, factors, points, constraints=(), source="stage", on_point=None):
+    """(state record, metrics, /pareto dict, timing, model) of the front (design/pareto.py): the
+    λ continuation over `points` values λ0·f between `factors`, then the ε-constraint points
+    `constraints` [(kind, bound)], each warm-started from the front's point nearest to its
+    bound. /state and /metrics: the point of λ closest to the configuration's λ0."""
+    model = build_model(trunk, brace, cfg, None, source)
+    if not model.with_brace:
+        raise ConfigError(source, "scene.components", "pareto needs a scene with a brace")
+    rf = ReducedObjective(model, optimizer_settings(cfg))
+    lam0 = rf.objective.lam
+    t0 = time.perf_counter()
+    lams = lambda_grid(lam0, factors, points)
+    pc = cfg["pareto"]
+    options = dict(cfg["optimizer"], gtol=cfg["optimizer"]["gtol"] if pc["gtol"] is None else pc["gtol"])
+    rows = lambda_front(rf, model.brace["design_initial"], model.brace["design_bounds"], lams, options, on_point)
+    default = int(np.argmin(np.abs(np.log(lams / lam0))))
+    for kind, bound in constraints:
+        key = "total_force_N" if kind == "force_max" else "cobb_deg"
+        near = min(rows[:len(lams)], key=lambda r: abs(r["metrics"][key] - bound))
+        rf.equilibrium.state = near["state"]
+        rows.append(constrained(rf, near["design"], model.brace["design_bounds"], kind, bound, options,
+                                cfg["objective"]["reference_force_N"], pc["penalty_rho"], pc["outer_iterations"],
+                                pc["constraint_tolerance"]))
+        if on_point:
+            on_point(rows[-1])
+    wall = time.perf_counter() - t0
+    out = {"kind": [r["kind"] for r in rows], "lambda": [r["lam"] for r in rows], "bound": [r["bound"] for r in rows],
+           "objective": [r["objective"] for r in rows], "designs": np.stack([r["design"] for r in rows]),
+           "steps": np.array([r["steps"] for r in rows], np.int64), "seconds": [r["seconds"] for r in rows],
+           "converged": np.array([r["converged"] for r in rows], bool),
+           "attrs": {"lambda_default": lam0, "default_index": default, "wall_s": wall, "first_s": rows[0]["seconds"]}}
+    out.update({k: [float(r["metrics"].get(m, np.nan)) for r in rows] for k, m in PARETO_METRICS.items()})
+    best = rows[default]
+    rf.objective = Objective(model)  # /metrics@objective: the configuration's L at that point
+    model.set_design(best["design"])
+    rf.equilibrium.evaluation(best["state"])
+    metrics = rf.metrics(best["state"])
+    metrics["newton_iterations"] = 0
+    metrics["residual_N"] = float(np.max(np.abs(rf.equilibrium.evaluation(best["state"]).grad)))
+    record = state_record(model, best["state"], rf.contact_record())
+    return record, metrics, out, {"pareto_s": wall, "equilibrium_s": rf.equilibrium.t_solve}, model

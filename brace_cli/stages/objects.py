@@ -1,6 +1,7 @@
 """Stage objects: what a stage file holds, in memory (docs/hdf5.md), and `load`.
 
-`MeshStage` (mesh.h5), `BraceStage` (brace.h5), `SimStage` (sim.h5), `OptStage` (opt.h5). Each
+`MeshStage` (mesh.h5), `BraceStage` (brace.h5), `SimStage` (sim.h5), `OptStage` (opt.h5),
+`ParetoStage` (pareto.h5). Each
 holds the root attributes (`config_yaml`, `input_sha256`, `wall_s`), the trunk (`Trunk`: /subject,
 /skin, /bones, /spine, /tissue, /joints), `metrics` (the attributes of /metrics) and `timing`
 (/timing), and by stage `brace` (the /brace dict of brace/file.py), `state` (/state: a dict keyed by
@@ -159,7 +160,29 @@ class OptStage(SimStage):
         return super()._read(f, dims) | {"optimization": read_group(f, "optimization", dims)}
 
 
-CLASSES = {c.stage: c for c in (MeshStage, BraceStage, SimStage, OptStage)}
+@dataclasses.dataclass(kw_only=True, eq=False)
+class ParetoStage(SimStage):
+    """pareto.h5: the Cobb–force front (`pareto`: the /pareto datasets, attributes under
+    `attrs`); `state` and `metrics` are the default-λ point's equilibrium."""
+    stage: ClassVar[str] = "pareto"
+    pareto: dict
+
+    @property
+    def design(self):
+        """The default-λ point's design."""
+        return self.pareto["designs"][int(self.pareto["attrs"]["default_index"])]
+
+    def _write_groups(self, f, dims):
+        super()._write_groups(f, dims)
+        p = self.pareto
+        write_group(f, "pareto", {k: v for k, v in p.items() if k != "attrs"}, dims, attrs=p["attrs"])
+
+    @classmethod
+    def _read(cls, f, dims):
+        return super()._read(f, dims) | {"pareto": read_group(f, "pareto", dims)}
+
+
+CLASSES = {c.stage: c for c in (MeshStage, BraceStage, SimStage, OptStage, ParetoStage)}
 
 
 def load(path, accept=STAGES):

@@ -1,0 +1,116 @@
+"""The Cobb–force trade-off of one subject (docs/objective.md, "The Pareto front"):
+
+* `lambda_front`: the minimisers of L_λ = L_Cobb + λ L_contact (+ the other configured terms)
+  for a decreasing sequence of λ, by continuation: each point's L-BFGS-B (adjoint) starts from
+  the previous point's design and equilibrium.
+* `constrained`: the ε-constraint forms, "least Cobb with force ≤ F" (min L_Cobb s.t. F ≤ F_max)
+  and "least force with Cobb ≤ target" (min F/F_ref s.t. Ψ ≤ Ψ_max), by an augmented
+  Lagrangian (objective_terms.augmented_lagrangian): outer iterations of a warm-started
+  L-BFGS-B with the multiplier update μ ← (μ + ρ c)₊, until c ≤ `tol` and μ has settled.
+
+Every point is a row dict: kind (`lambda`, `force_max`, `cobb_max`), lam, bound, design, the
+optimum's metrics (cobb_deg, total_force_N, ...), objective, steps, seconds, converged.
+"""
+import math
+import time
+
+import numpy as np
+
+from brace_cli.design.objective import Objective
+from brace_cli.design.objective_terms import Term, augmented_lagrangian, linear
+from brace_cli.design.optimization import optimize
+from brace_cli.errors import ConvergenceError
+
+#: the terms the paper's L has; the ε-constraint problems switch them off as their objective says
+NO_CONTACT = {"contact": {"weight": 0.0}}
+NO_PAPER = {"cobb": {"weight": 0.0}, "contact": {"weight": 0.0}}
+
+
+def _row(kind, lam, bound, res, t0, outer=1):
+    p, state, metrics, L, _ = res["last"]
+    return {"kind": kind, "lam": lam, "bound": bound, "design": np.array(p, float), "metrics": metrics,
+            "state": state, "objective": float(L), "steps": int(res["steps"]), "outer": outer,
+            "seconds": time.perf_counter() - t0, "converged": bool(res["converged"])}
+
+
+def lambda_front(rf, p0, bounds, lambdas, options, on_point=None):
+    """Rows of the front at each λ of `lambdas` (in that order), each optimisation warm-started
+    from the previous one's design and equilibrium (the first from p0 and rf's state), moved by
+    the quasi-Newton predictor of `predicted_design` when that lowers the new L."""
+    rows, p, res = [], np.asarray(p0, float), None
+    for lam in lambdas:
+        t0 = time.perf_counter()
+        rf.objective = Objective(rf.model, lam=lam)
+        if res is not None and res["hess_inv"] is not None:
+            p = predicted_design(rf, p, bounds, res["scale"], res["hess_inv"])
+        res = optimize(rf, p, bounds, "adjoint", options)
+        rows.append(_row("lambda", float(lam), math.nan, res, t0))
+        p = rows[-1]["design"]
+        if on_point:
+            on_point(rows[-1])
+    return rows
+
+
+def predicted_design(rf, p, bounds, scale, hess_inv):
+    """The start for the next λ: p − σ H⁻¹ (σ ∇L_λ(p)), H⁻¹ the previous optimisation's L-BFGS
+    inverse Hessian in its scaled variables u = (p − p_start)/σ (∇L_λ(p) is mostly the change of
+    λ times ∇L_contact, the old objective being stationary at p), projected onto the box; p
+    itself if the prediction does not lower L_λ or has no equilibrium."""
+    state = rf.equilibrium.state
+    try:
+        L = rf(p)
+        g = rf.derivative()
+        q = np.clip(p - scale * hess_inv(g * scale), bounds[:, 0], bounds[:, 1])
+        if rf(q) < L:
+            return q
+    except ConvergenceError:
+        pass
+    rf.equilibrium.state = state
+    return p
+
+
+def constrained(rf, p0, bounds, kind, bound, options, force_ref, rho=20.0, outer=6, tol=1e-3):
+    """The ε-constraint optimum of `kind` `force_max` (bound F_max in N) or `cobb_max` (bound in
+    degrees) from design p0 and rf's state, by the augmented Lagrangian (module doc)."""
+    t0 = time.perf_counter()
+    if kind == "force_max":
+        measure, scale, terms = "force", float(bound), NO_CONTACT
+        base = ()
+    elif kind == "cobb_max":
+        measure, scale, terms = "cobb", math.radians(float(bound)), NO_PAPER
+        base = (Term("force", "force", linear(1.0 / force_ref)),)
+    else:
+        raise ValueError(f"unknown constraint {kind!r}")
+
+    def c(m):
+        return m / scale - 1.0, 1.0 / scale
+
+    mu, p, steps = 0.0, np.asarray(p0, float), 0
+    for k in range(1, outer + 1):
+        rf.objective = Objective(rf.model, extra=base + (Term(kind, measure, augmented_lagrangian(c, rho, mu)),),
+                                 terms=terms)
+        res = optimize(rf, p, bounds, "adjoint", options)
+        steps += res["steps"]
+        p = np.asarray(res["p"], float)
+        state, ends = rf.point
+        cv = c(rf.measures(rf.equilibrium.evaluation(state), ends, (measure,))[measure])[0]
+        new_mu = max(0.0, mu + rho * cv)
+        settled = abs(new_mu - mu) <= tol * max(1.0, mu)
+        mu = new_mu
+        if cv <= tol and settled:
+            break
+    row = _row(kind, math.nan, float(bound), res, t0, outer=k)
+    row["steps"], row["multiplier"], row["violation"] = steps, mu, cv
+    return row
+
+
+def lambda_grid(lam0, factors, n):
+    """n values of λ from lam0·factors[0] to lam0·factors[1], geometric (decreasing when
+    factors[0] > factors[1]: the force rises along the front); a value within 1e-6 of lam0
+    is lam0."""
+    lo, hi = (math.log10(f) for f in factors)
+    f = 10.0 ** np.linspace(lo, hi, int(n))
+    k = int(np.argmin(np.abs(np.log(f))))
+    if abs(f[k] - 1.0) < 1e-6:  # a grid through λ0 (e.g. [3, 1/3], n odd) holds λ0 itself
+        f[k] = 1.0
+    return lam0 * f
