@@ -11,6 +11,8 @@ Per subject (`subject_figures`):
   height) and posterior/anterior 3D views coloured by pressure.
 * `<id>_convergence.png` — objective, Cobb angle and force per optimisation step, and objective
   against wall time; adjoint and finite differences overlaid.
+* `<id>_sagittal.png`    — the sagittal profile at rest and braced (report/clinical.py); with a
+  pareto file also `<id>_pareto.png` (`pareto_figure`, called by report/tables.py).
 And `cohort.png` (`cohort_figure`): Cobb before/after and force per subject, and run times.
 Each function writes the PNG to `path` and returns the path; with `path=None` it returns the
 matplotlib Figure instead, whose artists hold the numbers drawn (tests/test_end_to_end.py).
@@ -31,6 +33,7 @@ from matplotlib.figure import Figure
 from brace_cli.anatomy.cobb import cobb_angle
 from brace_cli.brace.geometry import design_transform
 from brace_cli.io.atomic import atomic_path
+from brace_cli.report.clinical import pareto_figure, sagittal_figure
 from brace_cli.report.render import Layer, frame, render, view_basis
 
 SKIN = np.array([0.93, 0.78, 0.66])
@@ -436,4 +439,9 @@ def subject_figures(r, rf, outdir, dpi=110):
     return [trunk_figure(r, outdir / f"{r.id}_trunk.png", dpi),
             spine_figure(r, outdir / f"{r.id}_spine.png", dpi),
             pressure_figure(r, outdir / f"{r.id}_pressure.png", dpi),
-            convergence_figure(r, rf, outdir / f"{r.id}_convergence.png", dpi)]
+            convergence_figure(r, rf, outdir / f"{r.id}_convergence.png", dpi),
+            sagittal_figure(r, outdir / f"{r.id}_sagittal.png", dpi)]
+
+
+__all__ = ["trunk_figure", "spine_figure", "pressure_figure", "convergence_figure", "cohort_figure",
+           "subject_figures", "pareto_figure", "sagittal_figure"]

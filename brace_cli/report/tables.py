@@ -4,7 +4,9 @@
 finite-difference optimisation, if present) and writes
 
 * `subjects.csv`  — Table 1: subject, sex, age_years, height_cm, cobb_deg (rest), tets, skin_triangles
-* `cobb.csv`      — Table 2: subject, cobb_before_deg, cobb_after_deg, reduction_deg, reduction_pct, force_N
+* `cobb.csv`      — Table 2: subject, cobb_before_deg, cobb_after_deg, reduction_deg, reduction_pct, force_N,
+  and the clinical metrics of report/clinical.CLINICAL_METRICS (peak pressure, apical rotation,
+  kyphosis, lordosis and trunk shift, rest and braced)
 * `timing.csv`    — Table 3: subject, steps, time_min, time_per_step_min, fd_steps, fd_time_min,
   fd_time_per_step_min, speedup_total, speedup_per_step (fd columns blank without an fd file)
 
@@ -17,6 +19,8 @@ A subject whose optimisation failed (an input `opt.h5` that does not exist, with
 record `opt.h5.failed` of `brace optimize --record-failure` beside it; io/failure.py) is a row
 of Table 1, a row with blanks in Tables 2 and 3, and a row of `failed.csv` / `failed.md`
 (subject, stage, file, reason), written only when something failed; likewise a failed fd run.
+With a `pareto.h5` beside a subject's `opt.h5` (`brace pareto`), `pareto.csv` / `.md` and
+`<id>_pareto.png` (report/clinical.py).
 """
 from __future__ import annotations
 
@@ -34,11 +38,13 @@ from brace_cli.errors import InputError
 from brace_cli.io.atomic import atomic_path
 from brace_cli.io.failure import read_failure, record_path
 from brace_cli.io.stagefile import open_stage, read
+from brace_cli.report.clinical import CLINICAL_METRICS, PARETO_COLUMNS, load_front, pareto_rows, pareto_sibling
 
 log = logging.getLogger("brace.report")
 
 SUBJECT_COLUMNS = ("subject", "sex", "age_years", "height_cm", "cobb_deg", "tets", "skin_triangles")
-COBB_COLUMNS = ("subject", "cobb_before_deg", "cobb_after_deg", "reduction_deg", "reduction_pct", "force_N")
+COBB_COLUMNS = ("subject", "cobb_before_deg", "cobb_after_deg", "reduction_deg", "reduction_pct", "force_N",
+                *CLINICAL_METRICS)
 FAILED_COLUMNS = ("subject", "optimisation", "file", "reason")
 TIMING_COLUMNS = ("subject", "steps", "time_min", "time_per_step_min", "fd_steps", "fd_time_min",
                   "fd_time_per_step_min", "speedup_total", "speedup_per_step")
@@ -49,6 +55,8 @@ MD_FORMATS = {
     "cobb_before_deg": ".1f", "cobb_after_deg": ".1f", "reduction_deg": ".1f", "reduction_pct": ".1f",
     "force_N": ".1f", "steps": ".1f", "time_min": ".2f", "time_per_step_min": ".3f", "fd_steps": ".1f",
     "fd_time_min": ".2f", "fd_time_per_step_min": ".3f", "speedup_total": ".1f", "speedup_per_step": ".1f",
+    **{k: ".1f" for k in CLINICAL_METRICS}, "lambda": ".3g", "bound": ".4g", "objective": ".4f",
+    "peak_pressure_kPa": ".1f", "seconds": ".1f", "default": ".0f",
 }
 MD_SUFFIX = {"speedup_total": "×", "speedup_per_step": "×"}
 
@@ -155,7 +163,7 @@ def load_result(path, with_arrays=True):
         for k in ("cobb_upper_end", "cobb_lower_end"):
             if "metrics" in f and k in f["metrics"].attrs:
                 metrics[k] = _attr(f, "metrics", k, str, path)
-        for k in ("objective", "peak_pressure_kPa", "strap_tension_N"):
+        for k in ("objective", "strap_tension_N", *CLINICAL_METRICS):
             if "metrics" in f and k in f["metrics"].attrs:
                 metrics[k] = _attr(f, "metrics", k, float, path)
         opt = {"gradient": _attr(f, "optimization", "gradient", str, path),
@@ -340,7 +348,7 @@ def cobb_table(cohort):
         before, after = r.metrics.get("cobb_rest_deg"), r.metrics.get("cobb_deg")
         red = before - after if after is not None else None
         rows.append([r.id, before, after, red, _div(100.0 * red, before) if red is not None else None,
-                     r.metrics.get("total_force_N")])
+                     r.metrics.get("total_force_N"), *(r.metrics.get(k) for k in CLINICAL_METRICS)])
     return Table("cobb", COBB_COLUMNS, rows)
 
 
@@ -431,6 +439,7 @@ TITLES = {
     "cobb": "Table 2 — in-brace Cobb angle before/after optimisation and total contact force",
     "timing": "Table 3 — optimisation time: adjoint (ours) vs finite differences (fd); minutes",
     "failed": "Failed optimisations (no equilibrium; blank rows in Tables 2 and 3)",
+    "pareto": "Cobb–force fronts (`brace pareto`): one row per point; default = the configuration's λ",
 }
 
 
@@ -480,13 +489,17 @@ def build_report(paths, outdir, fd_suffix="_fd", figures=True, dpi=110):
     tables = [subjects_table(cohort), cobb_table(cohort), timing_table(cohort)]
     failed = failed_table(cohort)
     written = []
-    for t in tables + ([failed] if failed.rows else []):
+    fronts = {r.id: load_front(p, r.id) for r, _ in cohort if not r.failed and (p := pareto_sibling(r.path))}
+    pareto = Table("pareto", PARETO_COLUMNS, [row for sid, f in fronts.items() for row in pareto_rows(sid, f)])
+    for t in tables + ([failed] if failed.rows else []) + ([pareto] if pareto.rows else []):
         written += write_table(t, outdir)
     done = [(r, rf if rf is None or not rf.failed else None) for r, rf in cohort if not r.failed]
     if figures and done:
         from brace_cli.report import figures as fg  # noqa: PLC0415 (matplotlib: 0.5 s, not for --no-figures)
         for r, rf in done:
             written += fg.subject_figures(r, rf, outdir, dpi=dpi)
+            if r.id in fronts:
+                written.append(fg.pareto_figure(r.id, fronts[r.id], r.metrics, outdir / f"{r.id}_pareto.png", dpi))
         written.append(fg.cohort_figure(done, outdir / "cohort.png", dpi=dpi))
     for line in summary_lines(cohort, tables):
         log.info("%s", line)

@@ -1,0 +1,72 @@
+"""The Pareto front's claims on the shipped subjects (docs/objective.md, "The Pareto front"):
+
+per subject, from its sim.h5: one adjoint optimisation at the default λ (`bc.optimize`, timed),
+then `bc.pareto` (9 points, timed; written to WORK/<id>/pareto.h5), back to back on the same
+machine. Reports per subject: the time ratio front / one optimisation, whether the Cobb angle is
+non-increasing as the force rises along the front (and the largest rise), and where the
+default-λ optimum lies against the front (its L at λ0 against the front's point at λ0, and its
+Cobb angle against the front's piecewise-linear Cobb(force) at its force).
+
+    python benchmarks/pareto.py --work work --out results/pareto_bench.json [--set pareto.gtol=5e-3]
+"""
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+import brace_cli as bc
+
+
+def front_checks(front, opt):
+    """Monotonicity and the default-λ optimum against the front (module doc)."""
+    lam_rows = np.array([k == "lambda" for k in front["kind"]])
+    F, C = np.asarray(front["force_N"])[lam_rows], np.asarray(front["cobb_deg"])[lam_rows]
+    order = np.argsort(F)
+    rises = np.diff(C[order])
+    m = opt.metrics
+    k = int(front["attrs"]["default_index"])
+    cobb_on_front = float(np.interp(m["total_force_N"], F[order], C[order]))
+    return {"cobb_non_increasing": bool(np.all(rises <= 0.0)), "largest_cobb_rise_deg": float(max(rises.max(), 0.0)),
+            "front_force_N": F.tolist(), "front_cobb_deg": C.tolist(),
+            "opt_cobb_deg": m["cobb_deg"], "opt_force_N": m["total_force_N"], "opt_L": m["objective"],
+            "front_L_at_lambda0": float(front["objective"][k]),
+            "L_relative_difference": float((m["objective"] - front["objective"][k]) / front["objective"][k]),
+            "cobb_above_front_deg": float(m["cobb_deg"] - cobb_on_front)}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--work", default="work")
+    ap.add_argument("--out", default="results/pareto_bench.json")
+    ap.add_argument("--subjects", default="S1,S2,S3,S4,S5")
+    ap.add_argument("--set", dest="overrides", action="append", default=[])
+    ap.add_argument("--suffix", default="")
+    a = ap.parse_args(argv)
+    out = {}
+    for sid in a.subjects.split(","):
+        sim = Path(a.work) / sid / "sim.h5"
+        t0 = time.perf_counter()
+        opt = bc.optimize(sim)
+        t_opt = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        pf = bc.pareto(sim, overrides=a.overrides)
+        t_front = time.perf_counter() - t0
+        pf.save(Path(a.work) / sid / f"pareto{a.suffix}.h5")
+        r = {"optimize_s": t_opt, "optimize_steps": int(opt.optimization["attrs"]["steps"]), "pareto_s": t_front,
+             "ratio": t_front / t_opt, "points": len(pf.pareto["kind"]),
+             "steps": [int(s) for s in pf.pareto["steps"]]} | front_checks(pf.pareto, opt)
+        out[sid] = r
+        print(f"{sid}: optimize {t_opt:.1f} s, front {t_front:.1f} s ({r['ratio']:.2f}x), Cobb non-increasing "
+              f"{r['cobb_non_increasing']} (largest rise {r['largest_cobb_rise_deg']:.3f} deg), L(opt)/L(front at "
+              f"lambda0) - 1 = {r['L_relative_difference']:.2e}, Cobb above front {r['cobb_above_front_deg']:.3f} deg",
+              flush=True)
+    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(a.out).write_text(json.dumps(out, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
