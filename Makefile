@@ -17,7 +17,7 @@ PEERS_LOCK := requirements/peers.txt
 # pip >= 26.2: -c pins what is installed, --build-constraint what isolated builds install
 PIP_LOCKED = $(VENV)/bin/pip install -q -c $(LOCK) --build-constraint $(BUILD_LOCK)
 
-.PHONY: setup lock cohort test bench bench-peers sweep clean system-deps lint mutants
+.PHONY: setup lock cohort test bench bench-peers sweep clean system-deps lint mutants pareto
 .DELETE_ON_ERROR:
 
 setup: $(STAMP)
@@ -102,7 +102,17 @@ $(RESULTS)/fd_warm/timing.csv: $(OPTS) $(WARMOPTS)
 $(RESULTS)/%_brace.stl: $(WORK)/%/opt.h5
 	$(BRACE) export $< --vtu $(RESULTS)/$*_trunk.vtu --brace-vtu $(RESULTS)/$*_brace_pressure.vtu --stl $@ --skip-failed
 
-.PRECIOUS: $(WORK)/%/mesh.h5 $(WORK)/%/brace.h5 $(WORK)/%/sim.h5 $(WORK)/%/opt.h5 $(WORK)/%/opt_fd.h5 $(WORK)/%/opt_fdwarm.h5
+# The Cobb-force front of every subject (brace pareto; docs/objective.md), then the report again: it
+# adds results/pareto.csv and <id>_pareto.png for the subjects with a pareto.h5 beside opt.h5.
+# Not part of `cohort`: about 3-7 optimisations' time per subject.
+PARETOS := $(SUBJECTS:%=$(WORK)/%/pareto.h5)
+pareto: $(PARETOS) $(OPTS)
+	$(BRACE) report $(OPTS) -o $(RESULTS)
+
+$(WORK)/%/pareto.h5: $(WORK)/%/sim.h5
+	$(BRACE) pareto $< -o $@
+
+.PRECIOUS: $(WORK)/%/mesh.h5 $(WORK)/%/brace.h5 $(WORK)/%/sim.h5 $(WORK)/%/opt.h5 $(WORK)/%/opt_fd.h5 $(WORK)/%/opt_fdwarm.h5 $(WORK)/%/pareto.h5
 
 # --- the same cohort through Snakemake (workflow/Snakefile; docs/cluster.md) ----------------
 # Same commands and stage files as `make cohort`, from the same variables; CORES local cores.
