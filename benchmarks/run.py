@@ -29,6 +29,12 @@ The keys (ratios measured in one run; absolute figures beside them):
   reusing its factorisation: the cheapest FD). The
   adjoint optimisation (~2 s) runs three times and the median run counts (one 0.3 s hiccup of
   a shared host would move the ratio by 15 %); each FD optimisation (4-200 s) runs once.
+* fd_over_adjoint_per_evaluation_P6/P12/P24/P48: the cost of one design evaluation (the
+  equilibrium at a new design, warm from the previous one, and dL/dp) with FD gradients (fresh,
+  Eq. 11: P more solves) over that with the adjoint, S1 default mesh, K = 3, 6, 12, 24 heights
+  (P = 2K parameters), median of 3 evaluations each (`child_per_evaluation`);
+  fd_over_adjoint_per_parameter: the least-squares slope of that ratio against P, and
+  fd_over_adjoint_per_evaluation_linearity its R² (1: exactly linear).
 * optimize_wall_s: `brace optimize sim.h5 --gradient adjoint` on S1 at the default settings
   (uncapped), wall time of the CLI process.
 * newton_iter_slope: least-squares slope of log(Newton iteration time) against log(tets) over
@@ -62,7 +68,7 @@ sys.path.insert(0, str(ROOT))
 
 from brace_cli.cli.testing import run_cli  # noqa: E402
 from brace_cli.design.objective import ReducedObjective  # noqa: E402
-from brace_cli.design.optimization import optimize  # noqa: E402
+from brace_cli.design.optimization import DesignProblem, optimize  # noqa: E402
 from brace_cli.errors import BraceError  # noqa: E402
 from brace_cli.mechanics import newton  # noqa: E402
 from brace_cli.mechanics.hessian import Scatter  # noqa: E402
@@ -250,6 +256,57 @@ def child_optimize(path, method, steps):
             "objective": float(res["history"][-1, 0]), "design_size": int(len(b["design_initial"]))}
 
 
+def child_per_evaluation(path, repeats=3):
+    """One design evaluation with the adjoint and with fresh FD gradients, at designs a small
+    step from the initial one (each warm from the previous equilibrium, as in the optimiser):
+    median CPU seconds of `repeats` each (module doc)."""
+    model = _load(path)
+    cfg, b = model.cfg, model.brace
+    g = cfg["gradient"]
+    rf = ReducedObjective(model, optimizer_settings(cfg))
+    p0 = np.asarray(b["design_initial"], float)
+    span = b["design_bounds"][:, 1] - b["design_bounds"][:, 0]
+    rf(p0)  # the start: not timed
+    rng = np.random.default_rng(0)
+    times = {"adjoint": [], "fd": []}
+    for k in range(repeats):
+        for method in ("adjoint", "fd"):
+            p = p0 + 0.01 * span * rng.uniform(-1, 1, len(p0))
+            start = rf.equilibrium.state
+            with Clock() as c:
+                L = rf(p)
+                state, ends = rf.point
+                if method == "adjoint":
+                    rf.derivative()
+                else:
+                    DesignProblem(rf, "fd", g["fd_eps"], g["fd_scheme"], "fresh").fd_gradient(p, L, ends, state, start)
+            times[method].append(c.cpu)
+    med = {m: float(np.median(v)) for m, v in times.items()}
+    return {"parameters": int(len(p0)), "adjoint_cpu_s": med["adjoint"], "fd_cpu_s": med["fd"],
+            "ratio": med["fd"] / med["adjoint"], "runs_cpu_s": times}
+
+
+def fd_per_parameter(args, tmp, out, absolute, t_all):
+    """4. FD/adjoint per evaluation against the number of parameters (K = 3, 6, 12, 24)."""
+    rows = []
+    for K in (3, 6, 12, 24):
+        bf = tmp / f"brace_K{K}.h5"
+        if not bf.exists():
+            cli("init-brace", tmp / "mesh_default.h5", "-o", bf, "--set", f"design.n_heights={K}")
+        r = child("per_evaluation", bf)
+        rows.append(r)
+        out[f"fd_over_adjoint_per_evaluation_P{r['parameters']}"] = r["ratio"]
+        print(f"[{time.perf_counter() - t_all:6.0f} s] P={r['parameters']:2d}: one evaluation adjoint "
+              f"{r['adjoint_cpu_s']:.2f} s, fd {r['fd_cpu_s']:.2f} s CPU: {r['ratio']:.1f}x", flush=True)
+    P = np.array([r["parameters"] for r in rows], float)
+    y = np.array([r["ratio"] for r in rows])
+    slope, icpt = np.polyfit(P, y, 1)
+    out["fd_over_adjoint_per_parameter"] = float(slope)
+    out["fd_over_adjoint_per_evaluation_linearity"] = float(1 - np.sum((y - (slope * P + icpt)) ** 2)
+                                                            / np.sum((y - y.mean()) ** 2))
+    absolute["fd_per_parameter"] = {"rows": rows, "intercept": float(icpt)}
+
+
 # -- the benchmark ------------------------------------------------------------------------------
 def fmt_goal(key, value):
     if key not in GOALS or value is None:
@@ -264,13 +321,17 @@ def main():
     ap.add_argument("--out", default=str(ROOT / "results/bench.json"))
     ap.add_argument("--fd-steps", type=int, default=5, help="L-BFGS iterations of the FD/adjoint comparison")
     ap.add_argument("--quick", action="store_true", help="skip the 50k and 100k meshes and K=12")
-    ap.add_argument("--only", choices=["newton"], help="newton: only the default mesh's Newton iteration keys")
+    ap.add_argument("--only", choices=["newton", "per-parameter"],
+                    help="newton: only the default mesh's Newton iteration keys; per-parameter: only the "
+                         "FD/adjoint cost per evaluation against the number of parameters")
     ap.add_argument("--child", nargs="+", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
         kind, *rest = args.child
         if kind == "engine":
             res = child_engine(rest[0], rest[1] == "1")
+        elif kind == "per_evaluation":
+            res = child_per_evaluation(rest[0])
         else:
             res = child_optimize(rest[0], rest[1], int(rest[2]))
         print(json.dumps(res))
@@ -279,12 +340,17 @@ def main():
     t_all = time.perf_counter()
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
+        if args.only == "per-parameter":
+            cli("mesh", ROOT / "subjects/S1.yaml", "-o", tmp / "mesh_default.h5")
+            fd_per_parameter(args, tmp, out, absolute, t_all)
+            return finish(args, out, absolute, t_all)
         rows = mesh_sweep(args, tmp, out, absolute, t_all)
         if args.only == "newton":
             return finish(args, out, absolute, t_all)
         sweep_slopes(rows, out, absolute)
         optimize_cli(tmp, out, absolute, t_all)
         fd_against_adjoint(args, tmp, out, absolute, t_all)
+        fd_per_parameter(args, tmp, out, absolute, t_all)
     return finish(args, out, absolute, t_all)
 
 
@@ -405,8 +471,8 @@ def finish(args, out, absolute, t_all):
     Path(args.out).write_text(json.dumps(result, indent=2) + "\n")
     print()
     A = absolute
-    st = A["steady_iteration_s"]
-    beside = {
+    st = A.get("steady_iteration_s", {})
+    beside = {} if not st else {
         "newton_iter_over_factor": f"iteration at the equilibrium {1e3 * sum(st.values()):.1f} ms = "
                                    + " + ".join(f"{k} {1e3 * v:.1f}" for k, v in st.items())
                                    + f" / factorisation {1e3 * A['factor_s']:.1f} ms CPU ({A['tets']} tets, "
