@@ -126,7 +126,7 @@ objective:
     lordosis: {weight: 0.0, band_deg: 5.0}        # the same, L1-L5
     peak_pressure: {weight: 0.0, limit_kPa: 60.0} # w (max(0, P_q - limit)/limit)^2, P_q the p-norm below
   # smooth peak pressure P_q = 1 kPa (sum_k a_k (p_k/1 kPa)^q / area)^(1/q) over the skin's contact points
-  pressure_norm: {order: 8.0, area_m2: 1.0e-4}
+  pressure_norm: {exponent: 8.0, area_m2: 1.0e-4}
 
 optimizer:
   max_iterations: 30           # L-BFGS-B iterations

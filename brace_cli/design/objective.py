@@ -62,7 +62,7 @@ class Objective:
             raise InputError(source, "subject curve.cobb_deg",
                              f"rest Cobb angle {math.degrees(self.psi0):.2f} deg is below 1 deg: nothing to correct")
         self.rest = model.rest_measures()
-        self.pressure_order = float(o["pressure_norm"]["order"])
+        self.pressure_order = float(o["pressure_norm"]["exponent"])
         self.pressure_area = float(o["pressure_norm"]["area_m2"])
         cfg_terms = {k: dict(v, **(terms or {}).get(k, {})) for k, v in o["terms"].items()}
         self.terms = configured_terms(cfg_terms, self.psi0, self.contact_weight, self.rest) + list(extra)

@@ -205,7 +205,7 @@ LIMITS = {
     "objective.terms.kyphosis.band_deg": (0.0, 90.0, True, False, "deg"),
     "objective.terms.lordosis.band_deg": (0.0, 90.0, True, False, "deg"),
     "objective.terms.peak_pressure.limit_kPa": (0.0, 1e4, True, False, "kPa"),
-    "objective.pressure_norm.order": (1.0, 64.0, False, False, ""),
+    "objective.pressure_norm.exponent": (1.0, 64.0, False, False, ""),
     "objective.pressure_norm.area_m2": (0.0, 10.0, True, False, "m^2"),
     "optimizer.max_iterations": (1, 100000, False, False, ""),
     "optimizer.max_evaluations": (1, 100000, False, False, ""),
