@@ -73,6 +73,8 @@ tissue:
 
 design:
   n_heights: 3                 # K design heights -> 2K parameters (s_k, e_k)
+  axes: [x]                    # [x]: lateral scale and eccentricity per height (the paper's); [x, z]: also the
+                               # anterior-posterior scale t_k and eccentricity f_k (4K parameters; docs/brace.md)
   brace_bottom: L4             # vertebra level of the brace's lower rim (the waist)
   brace_top: T5                # vertebra level of the upper rim (just under the armpits)
   interpolation: rounded       # s(y), e(y) between the heights: rounded (the paper's piecewise-linear form,
@@ -96,6 +98,8 @@ brace:
   k_reg_hinge_Nm_per_rad: 0.1  # << strap moment about the hinge (~20 N*m): must not resist closing
   scale_bounds: [0.85, 1.1]    # s_k, dimensionless
   eccentricity_bounds_m: [-0.03, 0.03]  # e_k, metres
+  scale_z_bounds: [0.85, 1.1]  # t_k (design.axes [x, z]), dimensionless
+  eccentricity_z_bounds_m: [-0.03, 0.03]  # f_k (design.axes [x, z]), metres, + anterior
 
 contact:
   k_contact_N_per_m3: 1.0e+7   # penalty: pressure per metre of penetration

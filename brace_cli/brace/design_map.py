@@ -324,11 +324,12 @@ class Jet:
     p: np.ndarray | None = None
     pd1: np.ndarray | None = None
     pd2: np.ndarray | None = None
+    axes: tuple = (0,)  # of an inverse design map: the components that depend on p (0; 0 and 2)
 
     def take(self, idx):
         """The jet at points idx (rows)."""
         return Jet(*(None if a is None else a[idx] for a in
-                     (self.v, self.d1, self.d2, self.d3, self.p, self.pd1, self.pd2)))
+                     (self.v, self.d1, self.d2, self.d3, self.p, self.pd1, self.pd2)), axes=self.axes)
 
 
 def compose(f, inner):
@@ -399,72 +400,95 @@ def _reciprocal(s):
     return np.stack(out)
 
 
-def inverse_design_map(ell, p, interp, center_x, order=3, design=True):
+def n_axes(p, K):
+    """The design's axes: 1 for p = (s, e) per height ([x], the paper's), 2 for (s, e, t, f) ([x, z])."""
+    n = len(np.asarray(p).ravel())
+    if n not in (2 * K, 4 * K):
+        raise ValueError(f"design vector must have {2 * K} ([x]) or {4 * K} ([x, z]) values, got {n}")
+    return n // (2 * K)
+
+
+def inverse_design_map(ell, p, interp, center_x, order=3, design=True, center_z=None):
     """Reference point x̄(ℓ; p) (module doc) as a 3-component ``Jet``.
 
-    ell (n,3) points in a half's frame; p (2K,); interp a ``DesignInterpolation``; order (0..3)
-    of the ℓ-derivatives; design: also the p-parts (p, pd1, pd2 up to order − 1 ℓ-derivatives).
-    Raises ValueError where s(ȳ) ≤ 0.
+    ell (n,3) points in a half's frame; p (2K,) = (s, e) or (4K,) = (s, e, t, f) (axes [x, z]:
+    also the anterior–posterior scale t and eccentricity f about `center_z`); interp a
+    ``DesignInterpolation``; order (0..3) of the ℓ-derivatives; design: also the p-parts (p, pd1,
+    pd2 up to order − 1 ℓ-derivatives). Raises ValueError where a scale is ≤ 0.
     """
     ell = np.asarray(ell, float).reshape(-1, 3)
     n, K = len(ell), interp.n_heights
+    p = np.asarray(p, float)
     o = int(order)
     N = interp.basis(ell[:, 1], o)  # (o+1, n, K)
-    s, e = N @ np.asarray(p, float)[:K], N @ np.asarray(p, float)[K:]
-    if np.any(s[0] <= 0):
-        raise ValueError("the design scale s(ȳ) must be positive")
-    r = _reciprocal(s)
-    q = _leibniz(e, r)
-    D = ell[:, 0] - center_x
-    A = D * r - q  # A and its pure ȳ-derivatives; A_x and its ȳ-derivatives are r
+    axes = [(0, center_x)] + ([(2, center_z)] if n_axes(p, K) == 2 else [])
     v = ell.copy()
-    v[:, 0] = center_x + A[0]
     jet = Jet(v)
     if o >= 1:
         d1 = np.zeros((n, 3, 3))
-        d1[:, 0, 0], d1[:, 0, 1] = r[0], A[1]
         d1[:, 1, 1] = d1[:, 2, 2] = 1.0
         jet.d1 = d1
     if o >= 2:
-        d2 = np.zeros((n, 3, 3, 3))
-        d2[:, 0, 0, 1] = d2[:, 0, 1, 0] = r[1]
-        d2[:, 0, 1, 1] = A[2]
-        jet.d2 = d2
+        jet.d2 = np.zeros((n, 3, 3, 3))
     if o >= 3:
-        d3 = np.zeros((n, 3, 3, 3, 3))
-        for idx in ((0, 1, 1), (1, 0, 1), (1, 1, 0)):
-            d3[(slice(None), 0) + idx] = r[2]
-        d3[:, 0, 1, 1, 1] = A[3]
-        jet.d3 = d3
+        jet.d3 = np.zeros((n, 3, 3, 3, 3))
+    parts = []
+    for j, (a, c) in enumerate(axes):
+        if c is None:
+            raise ValueError("an [x, z] design needs the brace's centre z")
+        s, e = N @ p[2 * j * K:(2 * j + 1) * K], N @ p[(2 * j + 1) * K:(2 * j + 2) * K]
+        if np.any(s[0] <= 0):
+            raise ValueError("the design scale s(ȳ) must be positive")
+        r = _reciprocal(s)
+        D = ell[:, a] - c
+        A = D * r - _leibniz(e, r)  # A and its pure ȳ-derivatives; A_a and its ȳ-derivatives are r
+        v[:, a] = c + A[0]
+        _fill_axis(jet, a, r, A, o)
+        parts.append((a, 2 * j * K, r, e, D))
     if design:
-        _design_parts(jet, N, r, e, D, o)
+        _design_parts(jet, N, parts, o, len(p))
+    jet.axes = tuple(a for a, _ in axes)
     return jet
 
 
-def _design_parts(jet, N, r, e, D, o):
-    """The p-parts of the inverse-map jet: ∂/∂p of x̄ and of its first o − 1 ℓ-derivatives."""
+def _fill_axis(jet, a, r, A, o):
+    """The ℓ-derivatives of component a of x̄ (it depends on ℓ_a and ℓ_y = ȳ only)."""
+    if o >= 1:
+        jet.d1[:, a, a], jet.d1[:, a, 1] = r[0], A[1]
+    if o >= 2:
+        jet.d2[:, a, a, 1] = jet.d2[:, a, 1, a] = r[1]
+        jet.d2[:, a, 1, 1] = A[2]
+    if o >= 3:
+        for idx in ((a, 1, 1), (1, a, 1), (1, 1, a)):
+            jet.d3[(slice(None), a) + idx] = r[2]
+        jet.d3[:, a, 1, 1, 1] = A[3]
+
+
+def _design_parts(jet, N, parts, o, P):
+    """The p-parts of the inverse-map jet: ∂/∂p of x̄ and of its first o − 1 ℓ-derivatives;
+    `parts` per axis (component a, first column of its (scale, eccentricity) block, r, e, D)."""
     n, K = N.shape[1], N.shape[2]
     m = max(o - 1, 0)  # ȳ-derivative order needed beyond the value
     Nm = N[: m + 1]
-    r2 = _leibniz(r[: m + 1], r[: m + 1])
-    dr_ds = -_leibniz(r2[..., None], Nm)  # ∂_ȳ^j (∂r/∂s_k)  (m+1, n, K)
-    dq_ds = _leibniz(e[: m + 1, :, None], dr_ds)
-    dq_de = _leibniz(r[: m + 1, :, None], Nm)
-    dA = np.concatenate([D[None, :, None] * dr_ds - dq_ds, -dq_de], axis=2)  # (m+1, n, 2K)
-    dAx = np.concatenate([dr_ds, np.zeros_like(dr_ds)], axis=2)
-    P = 2 * K
-    jp = np.zeros((n, 3, P))
-    jp[:, 0] = dA[0]
-    jet.p = jp
+    jet.p = np.zeros((n, 3, P))
     if o >= 2:
-        pd1 = np.zeros((n, 3, P, 3))
-        pd1[:, 0, :, 0], pd1[:, 0, :, 1] = dAx[0], dA[1]
-        jet.pd1 = pd1
+        jet.pd1 = np.zeros((n, 3, P, 3))
     if o >= 3:
-        pd2 = np.zeros((n, 3, P, 3, 3))
-        pd2[:, 0, :, 0, 1] = pd2[:, 0, :, 1, 0] = dAx[1]
-        pd2[:, 0, :, 1, 1] = dA[2]
-        jet.pd2 = pd2
+        jet.pd2 = np.zeros((n, 3, P, 3, 3))
+    for a, col, r, e, D in parts:
+        r2 = _leibniz(r[: m + 1], r[: m + 1])
+        dr_ds = -_leibniz(r2[..., None], Nm)  # ∂_ȳ^j (∂r/∂s_k)  (m+1, n, K)
+        dq_ds = _leibniz(e[: m + 1, :, None], dr_ds)
+        dq_de = _leibniz(r[: m + 1, :, None], Nm)
+        dA = np.concatenate([D[None, :, None] * dr_ds - dq_ds, -dq_de], axis=2)  # (m+1, n, 2K)
+        dAx = np.concatenate([dr_ds, np.zeros_like(dr_ds)], axis=2)
+        cols = slice(col, col + 2 * K)
+        jet.p[:, a, cols] = dA[0]
+        if o >= 2:
+            jet.pd1[:, a, cols, a], jet.pd1[:, a, cols, 1] = dAx[0], dA[1]
+        if o >= 3:
+            jet.pd2[:, a, cols, a, 1] = jet.pd2[:, a, cols, 1, a] = dAx[1]
+            jet.pd2[:, a, cols, 1, 1] = dA[2]
 
 
 def pull_back(F, xbar):
@@ -486,6 +510,10 @@ def pull_back(F, xbar):
                  Jet(xbar.v, xbar.d1, xbar.d2, xbar.d3))
     out = Jet(F[0][:, None], lj.d1, lj.d2, lj.d3)
     if xbar.p is None:
+        return out
+    if xbar.axes != (0,):  # an [x, z] design: the general chain rule
+        pj = compose([None if a is None else a[:, None] for a in F], xbar)
+        out.p, out.pd1, out.pd2 = pj.p, pj.pd1, pj.pd2
         return out
     Ap = xbar.p[:, 0]  # (n,P)
     out.p = (F[1][:, 0, None] * Ap)[:, None]

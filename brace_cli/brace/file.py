@@ -45,20 +45,21 @@ def read_brace(f, dims):
 
 
 def check_design_space(b, path):
-    """The stored design space must be usable: 2K finite bounds with lower <= upper, the
-    initial design inside them, K increasing heights."""
+    """The stored design space must be usable: 2K (axes [x]) or 4K ([x, z]) finite bounds with
+    lower <= upper, the initial design inside them, K increasing heights."""
     K = len(b["heights"])
     lo_hi, p0 = np.asarray(b["design_bounds"], float), np.asarray(b["design_initial"], float)
-    if lo_hi.shape != (2 * K, 2) or not np.all(np.isfinite(lo_hi)):
-        raise StageFileError(path, "/brace/design_bounds", f"expected ({2 * K}, 2) finite [lower, upper] rows, "
-                             f"got shape {lo_hi.shape}")
+    n = 4 * K if len(lo_hi) == 4 * K else 2 * K
+    if lo_hi.shape != (n, 2) or not np.all(np.isfinite(lo_hi)):
+        raise StageFileError(path, "/brace/design_bounds", f"expected ({2 * K}, 2) or ({4 * K}, 2) finite "
+                             f"[lower, upper] rows, got shape {lo_hi.shape}")
     bad = np.flatnonzero(lo_hi[:, 0] > lo_hi[:, 1])
     if len(bad):
         k = int(bad[0])
         raise StageFileError(path, f"/brace/design_bounds[{k}]",
                              f"expected lower <= upper, got lower {lo_hi[k, 0]:g} > upper {lo_hi[k, 1]:g}")
-    if p0.shape != (2 * K,) or not np.all(np.isfinite(p0)):
-        raise StageFileError(path, "/brace/design_initial", f"expected {2 * K} finite values, got shape {p0.shape}")
+    if p0.shape != (n,) or not np.all(np.isfinite(p0)):
+        raise StageFileError(path, "/brace/design_initial", f"expected {n} finite values, got shape {p0.shape}")
     out = np.flatnonzero((p0 < lo_hi[:, 0]) | (p0 > lo_hi[:, 1]))
     if len(out):
         k = int(out[0])
@@ -68,8 +69,11 @@ def check_design_space(b, path):
         raise StageFileError(path, "/brace/heights_m", "expected at least 2 strictly increasing heights")
 
 
-def design_names(n):
-    """Names of the n = 2K design parameters: s1..sK, e1..eK."""
+def design_names(n, K=None):
+    """Names of the n = 2K design parameters: s1..sK, e1..eK; with n = 4K (axes [x, z], K given)
+    also t1..tK, f1..fK (the anterior–posterior scale and eccentricity)."""
+    if K is not None and n == 4 * K:
+        return [f"{c}{i + 1}" for c in "setf" for i in range(K)]
     k = n // 2
     return [f"s{i + 1}" for i in range(k)] + [f"e{i + 1}" for i in range(n - k)]
 
@@ -99,11 +103,11 @@ def check_design(p, brace, source="design"):
     """p within the brace's design bounds (2K values), or DesignError naming the parameter."""
     b = brace["design_bounds"]
     if len(p) != len(b):
-        raise DesignError(source, "", f"expected {len(b)} values (s1..sK, e1..eK), got {len(p)}")
-    names = design_names(len(b))
+        raise DesignError(source, "", f"expected {len(b)} values (s1..sK, e1..eK[, t1..tK, f1..fK]), got {len(p)}")
+    names = design_names(len(b), len(brace["heights"]))
     out = (p < b[:, 0] - 1e-12) | (p > b[:, 1] + 1e-12)
     if out.any():
         k = int(np.flatnonzero(out)[0])
-        unit = " m" if names[k].startswith("e") else ""
+        unit = " m" if names[k][0] in "ef" else ""
         raise DesignError(source, f"p[{k}] ({names[k]})",
                           f"expected a value within its bounds [{b[k, 0]:g}, {b[k, 1]:g}]{unit}, got {p[k]:g}")

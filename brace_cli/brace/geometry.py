@@ -69,8 +69,8 @@ class BraceGeometry:
     hinge_point: np.ndarray  # (3,) on the back seam at mid height; hinge axis is +y
     center_x: float  # frontal centre line c of the design transform (m)
     heights: np.ndarray  # (K,) design heights ȳ_k (m), strictly increasing
-    design_initial: np.ndarray  # (2K,) = (1,…,1, 0,…,0)
-    design_bounds: np.ndarray  # (2K,2) rows: s_1..s_K then e_1..e_K
+    design_initial: np.ndarray  # (2K,) = (1,…,1, 0,…,0); [x, z]: (4K,), the same twice
+    design_bounds: np.ndarray  # (2K,2) rows: s_1..s_K then e_1..e_K ([x, z]: then t_1..t_K, f_1..f_K)
     strap_left: np.ndarray  # (ns,3) strap ends on the left half's front edge (reference)
     strap_right: np.ndarray  # (ns,3) strap ends on the right half's front edge (reference)
     levels: np.ndarray  # (n_heights,) y of the grid rows (levels[0] = y_bottom, levels[-1] = y_top)
@@ -223,8 +223,9 @@ def _grid_faces(n_h, n_a, base):
     return f
 
 
-def build_brace(skin_vertices, skin_faces, y_bottom, y_top, heights, center_x, cfg=None) -> BraceGeometry:
-    """Reference brace S̄ from the skin (docs/design.md 4.4).
+def build_brace(skin_vertices, skin_faces, y_bottom, y_top, heights, center_x, cfg=None, axes=("x",)) -> BraceGeometry:
+    """Reference brace S̄ from the skin (docs/design.md 4.4); its design space of `axes` [x]
+    (s, e per height) or [x, z] (also t, f: the anterior–posterior scale and eccentricity).
 
     Structured grid per half: rows at n_heights levels y ∈ [y_bottom, y_top]; at each level a
     horizontal ray from (center_x, z_c(y)) — z_c the middle of the section's z-extent — hits the
@@ -296,11 +297,13 @@ def build_brace(skin_vertices, skin_faces, y_bottom, y_top, heights, center_x, c
              for hf in (LEFT, RIGHT)]
 
     K = len(h)
-    bounds = np.array([list(map(float, c["scale_bounds"]))] * K + [list(map(float, c["eccentricity_bounds_m"]))] * K)
+    keys = [("scale_bounds", "eccentricity_bounds_m")] + ([("scale_z_bounds", "eccentricity_z_bounds_m")]
+                                                          if tuple(axes) == ("x", "z") else [])
+    bounds = np.array([list(map(float, c[k])) for pair in keys for k in pair for _ in range(K)])
     return BraceGeometry(
         vertices=vertices, faces=faces, vertex_half=vertex_half, face_half=face_half,
         hinge_point=hinge, center_x=cx, heights=h,
-        design_initial=np.concatenate([np.ones(K), np.zeros(K)]), design_bounds=bounds,
+        design_initial=np.concatenate([np.ones(K), np.zeros(K)] * len(keys)), design_bounds=bounds,
         strap_left=strap[LEFT], strap_right=strap[RIGHT],
         levels=levels, front_edge=front_edge, back_seam=back_seam,
     )
@@ -320,27 +323,33 @@ def hat_functions(y, heights):
     return np.stack([np.interp(y, h, np.eye(len(h))[k]) for k in range(len(h))], axis=-1)
 
 
-def design_transform(points, p, heights, center_x, interpolation=None):
-    """d = (s(ȳ)(x̄ − c) + c + e(ȳ), ȳ, z̄) and dd/dp.
+def design_transform(points, p, heights, center_x, interpolation=None, center_z=None):
+    """d = (s(ȳ)(x̄ − c) + c + e(ȳ), ȳ, z̄) and dd/dp; with an [x, z] design also
+    d_z = t(ȳ)(z̄ − c_z) + c_z + f(ȳ).
 
-    points (n,3) reference points, p (2K,) = (s_1..s_K, e_1..e_K), heights (K,);
-    interpolation: a `design_map.DesignInterpolation` over these heights (its cardinal basis
-    N), or None for the paper's hat functions.
-    Returns d (n,3) and dd_dp (n,3,2K): ∂d_x/∂s_k = N_k(ȳ)(x̄ − c), ∂d_x/∂e_k = N_k(ȳ), the
-    y and z rows are zero. d is linear in p, so dd_dp does not depend on p.
+    points (n,3) reference points, p (2K,) = (s_1..s_K, e_1..e_K) or (4K,) = (s, e, t, f),
+    heights (K,); interpolation: a `design_map.DesignInterpolation` over these heights (its
+    cardinal basis N), or None for the paper's hat functions; center_z: c_z ([x, z] only).
+    Returns d (n,3) and dd_dp (n,3,P): ∂d_x/∂s_k = N_k(ȳ)(x̄ − c), ∂d_x/∂e_k = N_k(ȳ) (and the
+    z row alike), the y row is zero. d is linear in p, so dd_dp does not depend on p.
     """
     P = np.asarray(points, float)
     p = np.asarray(p, float)
     K = len(heights)
-    if p.shape != (2 * K,):
-        raise ValueError(f"design vector must have shape ({2 * K},), got {p.shape}")
+    if p.shape not in ((2 * K,), (4 * K,)):
+        raise ValueError(f"design vector must have shape ({2 * K},) or ({4 * K},), got {p.shape}")
     N = hat_functions(P[:, 1], heights) if interpolation is None else interpolation.basis(P[:, 1])[0]  # (n,K)
-    dx = P[:, 0] - center_x
-    dd = np.zeros((len(P), 3, 2 * K))
-    dd[:, 0, :K] = N * dx[:, None]
-    dd[:, 0, K:] = N
+    axes = [(0, center_x)] + ([(2, center_z)] if len(p) == 4 * K else [])
+    dd = np.zeros((len(P), 3, len(p)))
     d = P.copy()
-    d[:, 0] = (N @ p[:K]) * dx + center_x + N @ p[K:]
+    for j, (a, c) in enumerate(axes):
+        if c is None:
+            raise ValueError("an [x, z] design needs the brace's centre z")
+        dx = P[:, a] - c
+        s0, e0 = 2 * j * K, (2 * j + 1) * K
+        dd[:, a, s0:s0 + K] = N * dx[:, None]
+        dd[:, a, e0:e0 + K] = N
+        d[:, a] = (N @ p[s0:s0 + K]) * dx + c + N @ p[e0:e0 + K]
     return d, dd
 
 

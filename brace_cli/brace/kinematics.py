@@ -29,9 +29,10 @@ class BraceMap:
     u_3 each; `frame_index` (2, 4) their point indices)."""
     n_dofs = N_DOFS
 
-    def __init__(self, ref_points, half, heights, center_x, hinge_point, p, interpolation=None):
+    def __init__(self, ref_points, half, heights, center_x, hinge_point, p, interpolation=None, center_z=None):
         """`interpolation`: the design's `design_map.DesignInterpolation` (None: the paper's hat
-        functions)."""
+        functions); `center_z`: the axis of an [x, z] design's anterior–posterior scale."""
+        self.center_z = center_z
         self.ref = np.asarray(ref_points, float).reshape(-1, 3)
         self.heights, self.center_x = np.asarray(heights, float), float(center_x)
         self.interpolation = interpolation
@@ -54,7 +55,7 @@ class BraceMap:
     def set_parameters(self, p):
         """Move the map to design p (the frame quantities do not depend on it)."""
         self.p = np.asarray(p, float).copy()
-        d, dd = design_transform(self.ref, self.p, self.heights, self.center_x, self.interpolation)
+        d, dd = design_transform(self.ref, self.p, self.heights, self.center_x, self.interpolation, self.center_z)
         self.r = np.vstack([d - self.hinge, self.r_frame])
         self.dd_dp = np.concatenate([dd, np.zeros((2 * N_FRAME, 3, dd.shape[2]))])
         self.r_half = [self.r[idx] for idx in self.half_index]  # gathered once per design

@@ -37,7 +37,7 @@ def vertex_pressure(surface, interpolation, p, vertices, vertex_half, halves, ra
         vi = np.flatnonzero(np.asarray(vertex_half) == hf)
         if len(ell) == 0 or len(vi) == 0:
             continue
-        xb = inverse_design_map(ell, p, interpolation, surface.center_x, 0, False).v
+        xb = inverse_design_map(ell, p, interpolation, surface.center_x, 0, False, surface.center_z).v
         tp = polar_derivatives(xb, surface.center_x, surface.center_z, 0)[0]
         tv = polar_derivatives(np.asarray(vertices, float)[vi], surface.center_x, surface.center_z, 0)[0]
         R = float(tv[:, 2].mean())

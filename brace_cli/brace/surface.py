@@ -193,12 +193,12 @@ class BraceSurface:
 
     def gap(self, ell, p, interp, order=3, design=True):
         """g(ℓ; p) = R̄ − ρ as a 1-component ``Jet`` (``design_map.pull_back``)."""
-        xb = inverse_design_map(ell, p, interp, self.center_x, order, design)
+        xb = inverse_design_map(ell, p, interp, self.center_x, order, design, self.center_z)
         return pull_back(self._in_xbar(self._gap_polar, xb.v, order), xb)
 
     def window(self, ell, p, interp, side, order=2, design=True):
         """w(ℓ; p) of one half (module doc) as a 1-component ``Jet`` (ℓ-order ≤ 2)."""
-        xb = inverse_design_map(ell, p, interp, self.center_x, order, design)
+        xb = inverse_design_map(ell, p, interp, self.center_x, order, design, self.center_z)
         return pull_back(self._in_xbar(self._window_polar, xb.v, order, side), xb)
 
     def fields(self, ell, p, interp, side, order=2, design=True, active_only=True):
@@ -214,7 +214,7 @@ class BraceSurface:
         ell = np.asarray(ell, float).reshape(-1, 3)
         side = np.broadcast_to(np.asarray(side, float), (len(ell),))
         idx = np.flatnonzero((ell[:, 1] > self.y_bottom) & (ell[:, 1] < self.y_top))
-        xb = inverse_design_map(ell[idx], p, interp, self.center_x, 0, False).v
+        xb = inverse_design_map(ell[idx], p, interp, self.center_x, 0, False, self.center_z).v
         th = np.arctan2(xb[:, 0] - self.center_x, self.center_z - xb[:, 2])
         keep = side[idx] * th > -self.fade[2]
         idx, xb = idx[keep], xb[keep]
@@ -227,10 +227,10 @@ class BraceSurface:
             parts = (((3,), order >= 1), ((3, 3), order >= 2), ((P,), design), ((P, 3), design and order >= 2))
             e = FieldJet(z(), *(z(*s) if ok else None for s, ok in parts))
             return idx, e, e
-        xb = inverse_design_map(ell[idx], p, interp, self.center_x, order + 1, design)
+        xb = inverse_design_map(ell[idx], p, interp, self.center_x, order + 1, design, self.center_z)
         gj = pull_back(self._in_xbar(self._gap_polar, xb.v, order + 1), xb)
         low = lambda a, m: a if order >= m else None  # noqa: E731
-        xbw = Jet(xb.v, low(xb.d1, 1), low(xb.d2, 2), None, xb.p, low(xb.pd1, 2))
+        xbw = Jet(xb.v, low(xb.d1, 1), low(xb.d2, 2), None, xb.p, low(xb.pd1, 2), axes=xb.axes)
         wj = pull_back(self._in_xbar(self._window_polar, xb.v, order, side[idx]), xbw)
         w = FieldJet(*(None if a is None else a[:, 0] for a in (wj.v, wj.d1, wj.d2, wj.p, wj.pd1)))
         return idx, normalized_gap(gj, order, design), w

@@ -34,7 +34,7 @@ class Model:
     def __init__(self, trunk, cfg, brace=None, design=None, source=None):
         comps = cfg["scene"]["components"]
         self.trunk, self.cfg = trunk, cfg
-        self.brace = self.brace_map = self.interpolation = self.contact = self.strap = None
+        self.brace = self.brace_map = self.interpolation = self.surface = self.contact = self.strap = None
         self.source = source
         t0, R0 = trunk.rest_translation, trunk.rest_rotation
         self.with_tissue = "tissue" in comps and len(trunk.tets) > 0
@@ -49,7 +49,8 @@ class Model:
         if self.with_brace:
             self.brace = brace
             self.interpolation = DesignInterpolation(brace["heights"], cfg["design"]["interpolation"])
-            self.brace_map = self._brace_map(brace, design, self.interpolation)
+            self.surface = self._surface(brace, cfg["contact"])
+            self.brace_map = self._brace_map(brace, design, self.interpolation, self.surface.center_z)
             groups.insert(0, MappedBody(self.brace_map))
         layout = Layout(groups)
         Q = Quantities(layout)
@@ -75,13 +76,22 @@ class Model:
         self.system = System(layout, Q, terms, node_bone, node_local)
 
     @staticmethod
-    def _brace_map(brace, design, interpolation):
+    def _brace_map(brace, design, interpolation, center_z):
         """The brace's quantities: the strap ends (left, right), then the halves' frames."""
         ns = len(brace["strap_left"])
         ref = np.vstack([brace["strap_left"], brace["strap_right"]])
         half = np.concatenate([np.zeros(ns, int), np.ones(ns, int)])
         p = brace["design_initial"] if design is None else design
-        return BraceMap(ref, half, brace["heights"], brace["center_x"], brace["hinge_point"], p, interpolation)
+        return BraceMap(ref, half, brace["heights"], brace["center_x"], brace["hinge_point"], p, interpolation,
+                        center_z)
+
+    def _surface(self, brace, c):
+        """The halves' smooth inner surface, fitted once to the reference shell."""
+        fades = {k: c[k] for k in ("rim_fade_m", "front_fade_m", "seam_blend_m")}
+        try:
+            return fit_reference_shell(brace["vertices"], brace["half"], brace["center_x"], brace["faces"], fades)
+        except ValueError as exc:
+            raise ConfigError(self.source or "brace", "/brace/vertices", str(exc)) from None
 
     def _brace_terms(self, Q, layout, node_q):
         """The brace's quantities, and its terms: contact (the skin nodes against the halves'
@@ -94,13 +104,8 @@ class Model:
             triangle_rule(c["quadrature_points"])
         except ValueError as exc:
             raise ConfigError("pipeline", "contact.quadrature_points", str(exc)) from None
-        fades = {k: c[k] for k in ("rim_fade_m", "front_fade_m", "seam_blend_m")}
-        try:
-            surface = fit_reference_shell(brace["vertices"], brace["half"], brace["center_x"], brace["faces"], fades)
-        except ValueError as exc:
-            raise ConfigError(self.source or "brace", "/brace/vertices", str(exc)) from None
         self.contact = ContactTerm(node_q, self.trunk.skin_vertices, self.trunk.skin_faces, bq[bm.frame_index],
-                                   surface, self.interpolation, brace["hinge_point"], bm.p,
+                                   self.surface, self.interpolation, brace["hinge_point"], bm.p,
                                    c["k_contact_N_per_m3"], c["smoothing_m"], c["quadrature_points"])
         bcfg = resolve_brace_config(cfg["brace"] or {})
         self.strap = StrapTerm(bq[:ns], bq[ns:2 * ns], bcfg["k_strap_N_per_m"])

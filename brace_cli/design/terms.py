@@ -188,6 +188,8 @@ class ContactTerm(TermBase):
 
     def set_parameters(self, p):
         self.p = np.array(p, float)
+        # the compiled kernel knows the paper's lateral design only; an [x, z] design goes through numpy
+        self.compiled = type(self).compiled and len(self.p) == 2 * self.interp.n_heights
 
     def static_elements(self):
         return [self.tri_q]

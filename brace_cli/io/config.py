@@ -232,7 +232,11 @@ CHOICES = {
 BOUNDS = {
     "brace.scale_bounds": (1.0, 0.0, 3.0, ""),  # (p0, hard lower, hard upper, unit)
     "brace.eccentricity_bounds_m": (0.0, -0.2, 0.2, " m"),
+    "brace.scale_z_bounds": (1.0, 0.0, 3.0, ""),
+    "brace.eccentricity_z_bounds_m": (0.0, -0.2, 0.2, " m"),
 }
+# list-valued keys with a fixed set of admissible values
+LIST_CHOICES = {"design.axes": (["x"], ["x", "z"])}
 
 
 # Keys of earlier versions that a stored configuration may still hold: dropped when a stage file's
@@ -293,6 +297,9 @@ def check_limits(path, value, source):
               (hi is not None and (value >= hi if hi_open else value > hi))
         if bad or not math.isfinite(value):
             raise ConfigError(source, path, f"expected {_interval(*LIMITS[path])}, got {value!r}")
+    if path in LIST_CHOICES and value not in LIST_CHOICES[path]:
+        raise ConfigError(source, path, "expected one of " + " | ".join(str(v) for v in LIST_CHOICES[path])
+                          + f", got {value!r}")
     if path in CHOICES and value not in CHOICES[path]:
         raise ConfigError(source, path, f"expected one of {'|'.join(CHOICES[path])}, got {value!r}")
     if path == "scene.components":

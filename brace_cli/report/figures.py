@@ -52,7 +52,9 @@ def _save(fig, path, dpi):
 def _initial_brace(a):
     """Initial design applied to the reference brace (before any strap/contact motion)."""
     cx = float(a["brace/center_x_m"]) if "brace/center_x_m" in a else 0.0
-    d, _ = design_transform(a["brace/vertices"], a["brace/design_initial"], a["brace/heights_m"], cx)
+    # an [x, z] design's initial part is the identity too, whatever its axis z
+    d, _ = design_transform(a["brace/vertices"], a["brace/design_initial"], a["brace/heights_m"], cx,
+                            center_z=float(np.mean(a["brace/vertices"][:, 2])))
     return d
 
 

@@ -61,7 +61,7 @@ def state_record(model, state, contact=None, gradient=None):
     out = {"bones/translation": state.t, "bones/rotation": state.R, "tissue/nodes": state.x}
     if model.with_brace:
         bm, geo = model.brace_map, model.brace
-        d, _ = design_transform(geo["vertices"], bm.p, bm.heights, bm.center_x, model.interpolation)
+        d, _ = design_transform(geo["vertices"], bm.p, bm.heights, bm.center_x, model.interpolation, bm.center_z)
         out.update({"design": bm.p, "brace/vertices": brace_points(state.q, d, geo["half"], bm.hinge),
                     "brace/dofs": state.q})
     if model.with_brace and contact is not None:

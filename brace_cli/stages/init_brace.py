@@ -86,7 +86,8 @@ def make_brace(trunk, cfg):
     y_range, heights = design_heights(trunk, cfg, bcfg)
     center_x = 0.0  # the central sacral vertical line: origin at the centre of S1 (docs/design.md 3.2)
     try:
-        geo = bg.build_brace(trunk.skin_vertices, trunk.skin_faces, *y_range, heights, center_x, bcfg)
+        geo = bg.build_brace(trunk.skin_vertices, trunk.skin_faces, *y_range, heights, center_x, bcfg,
+                             tuple(cfg["design"]["axes"]))
     except ValueError as exc:
         raise ConfigError("pipeline", "brace", str(exc)) from None
     return brace_record(geo, bcfg["k_strap_N_per_m"], bg.regularization_stiffness(bcfg), y_range)
