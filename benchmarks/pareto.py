@@ -2,7 +2,8 @@
 
 per subject, from its sim.h5: one adjoint optimisation at the default λ (`bc.optimize`, timed),
 then `bc.pareto` (9 points, timed; written to WORK/<id>/pareto.h5), back to back on the same
-machine. Reports per subject: the time ratio front / one optimisation, whether the Cobb angle is
+machine. Reports per subject: the time ratio front / one optimisation (wall and CPU time of
+this process; on a shared machine the CPU ratio is the one to read), whether the Cobb angle is
 non-increasing as the force rises along the front (and the largest rise), and where the
 default-λ optimum lies against the front (its L at λ0 against the front's point at λ0, and its
 Cobb angle against the front's piecewise-linear Cobb(force) at its force).
@@ -48,18 +49,20 @@ def main(argv=None):
     out = {}
     for sid in a.subjects.split(","):
         sim = Path(a.work) / sid / "sim.h5"
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         opt = bc.optimize(sim)
-        t_opt = time.perf_counter() - t0
-        t0 = time.perf_counter()
+        t_opt, c_opt = time.perf_counter() - t0, time.process_time() - c0
+        t0, c0 = time.perf_counter(), time.process_time()
         pf = bc.pareto(sim, overrides=a.overrides)
-        t_front = time.perf_counter() - t0
+        t_front, c_front = time.perf_counter() - t0, time.process_time() - c0
         pf.save(Path(a.work) / sid / f"pareto{a.suffix}.h5")
         r = {"optimize_s": t_opt, "optimize_steps": int(opt.optimization["attrs"]["steps"]), "pareto_s": t_front,
-             "ratio": t_front / t_opt, "points": len(pf.pareto["kind"]),
+             "ratio": t_front / t_opt, "optimize_cpu_s": c_opt, "pareto_cpu_s": c_front,
+             "ratio_cpu": c_front / c_opt, "points": len(pf.pareto["kind"]),
              "steps": [int(s) for s in pf.pareto["steps"]]} | front_checks(pf.pareto, opt)
         out[sid] = r
-        print(f"{sid}: optimize {t_opt:.1f} s, front {t_front:.1f} s ({r['ratio']:.2f}x), Cobb non-increasing "
+        print(f"{sid}: optimize {t_opt:.1f} s, front {t_front:.1f} s ({r['ratio']:.2f}x wall, "
+              f"{r['ratio_cpu']:.2f}x CPU), Cobb non-increasing "
               f"{r['cobb_non_increasing']} (largest rise {r['largest_cobb_rise_deg']:.3f} deg), L(opt)/L(front at "
               f"lambda0) - 1 = {r['L_relative_difference']:.2e}, Cobb above front {r['cobb_above_front_deg']:.3f} deg",
               flush=True)
