@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import brace_cli as bc
+from brace_cli.io.config import pipeline_defaults
 
 RICH = {"design.n_heights": 6, "design.axes": ["x", "z"]}
 KEYS = ("objective", "cobb_deg", "total_force_N", "kyphosis_deg", "kyphosis_rest_deg", "lordosis_deg",
@@ -34,7 +35,7 @@ def main(argv=None):
     ap.add_argument("--out", default="results/richer_design.json")
     ap.add_argument("--subjects", default="S1,S2,S3,S4,S5")
     a = ap.parse_args(argv)
-    band = bc.load(Path(a.work) / a.subjects.split(",")[0] / "brace.h5").config["objective"]["terms"]["kyphosis"]
+    band = pipeline_defaults()["objective"]["terms"]["kyphosis"]
     res = {}
     for sid in a.subjects.split(","):
         d = Path(a.work) / sid
