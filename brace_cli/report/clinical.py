@@ -16,13 +16,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from brace_cli.anatomy.spine_metrics import endplate_frames
 from brace_cli.errors import InputError
-from brace_cli.io.atomic import atomic_path
 from brace_cli.io.stagefile import open_stage, read
+from brace_cli.report.render import save_figure
 
 PARETO_COLUMNS = ("subject", "kind", "lambda", "bound", "cobb_deg", "force_N", "objective", "peak_pressure_kPa",
                   "kyphosis_deg", "steps", "seconds", "default")
@@ -32,11 +31,7 @@ CLINICAL_METRICS = ("peak_pressure_kPa", "apical_rotation_rest_deg", "apical_rot
 REST_COLOR, BRACED_COLOR = "#8c96a8", "#2f7d4f"
 
 
-def _save(fig, path, dpi):
-    FigureCanvasAgg(fig)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=dpi, facecolor=fig.get_facecolor())
-    return path
+_save = save_figure
 
 
 def pareto_sibling(path):

@@ -26,15 +26,13 @@ from pathlib import Path
 
 import numpy as np
 from matplotlib import cm, colormaps, colors
-from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import LineCollection, PolyCollection
 from matplotlib.figure import Figure
 
 from brace_cli.anatomy.cobb import cobb_angle
 from brace_cli.brace.geometry import design_transform
-from brace_cli.io.atomic import atomic_path
 from brace_cli.report.clinical import pareto_figure, sagittal_figure
-from brace_cli.report.render import Layer, frame, render, view_basis
+from brace_cli.report.render import Layer, frame, render, save_figure, view_basis
 
 SKIN = np.array([0.93, 0.78, 0.66])
 BRACE = np.array([0.50, 0.30, 0.78])
@@ -42,11 +40,7 @@ ADJ_COLOR, FD_COLOR = "#1f5fa8", "#d9731a"
 BEFORE_COLOR, AFTER_COLOR = "#8c96a8", "#2f7d4f"
 
 
-def _save(fig, path, dpi):
-    FigureCanvasAgg(fig)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=dpi, facecolor=fig.get_facecolor())
-    return path
+_save = save_figure
 
 
 def _initial_brace(a):

@@ -4,7 +4,18 @@ translucent surfaces sort together). Coordinates as everywhere (docs/design.md 3
 (+x = patient's left), y up, z anterior.
 """
 import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import PolyCollection
+
+from brace_cli.io.atomic import atomic_path
+
+
+def save_figure(fig, path, dpi):
+    """Write a matplotlib Figure as a PNG, atomically (Agg canvas); returns path."""
+    FigureCanvasAgg(fig)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=dpi, facecolor=fig.get_facecolor())
+    return path
 
 
 def view_basis(azim_deg, elev_deg=0.0):
