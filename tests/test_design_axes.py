@@ -77,7 +77,7 @@ def test_general_pull_back_equals_the_lateral_one():
     F[3] = sum(np.transpose(F[3], perm) for perm in [(0, 1, 2, 3), (0, 2, 1, 3), (0, 3, 2, 1), (0, 1, 3, 2),
                                                      (0, 2, 3, 1), (0, 3, 1, 2)])
     a = pull_back(F, xb)
-    xb.axes = (0, 2)
+    xb.p_components = (0, 2)
     b = pull_back(F, xb)
     for k in ("p", "pd1", "pd2"):
         assert np.abs(getattr(a, k) - getattr(b, k)).max() <= 1e-12 * np.abs(getattr(a, k)).max(), k

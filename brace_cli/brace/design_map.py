@@ -324,12 +324,12 @@ class Jet:
     p: np.ndarray | None = None
     pd1: np.ndarray | None = None
     pd2: np.ndarray | None = None
-    axes: tuple = (0,)  # of an inverse design map: the components that depend on p (0; 0 and 2)
+    p_components: tuple = (0,)  # of an inverse design map: the components that depend on p (0; 0 and 2)
 
     def take(self, idx):
         """The jet at points idx (rows)."""
         return Jet(*(None if a is None else a[idx] for a in
-                     (self.v, self.d1, self.d2, self.d3, self.p, self.pd1, self.pd2)), axes=self.axes)
+                     (self.v, self.d1, self.d2, self.d3, self.p, self.pd1, self.pd2)), p_components=self.p_components)
 
 
 def compose(f, inner):
@@ -447,7 +447,7 @@ def inverse_design_map(ell, p, interp, center_x, order=3, design=True, center_z=
         parts.append((a, 2 * j * K, r, e, D))
     if design:
         _design_parts(jet, N, parts, o, len(p))
-    jet.axes = tuple(a for a, _ in axes)
+    jet.p_components = tuple(a for a, _ in axes)
     return jet
 
 
@@ -511,7 +511,7 @@ def pull_back(F, xbar):
     out = Jet(F[0][:, None], lj.d1, lj.d2, lj.d3)
     if xbar.p is None:
         return out
-    if xbar.axes != (0,):  # an [x, z] design: the general chain rule
+    if xbar.p_components != (0,):  # an [x, z] design: the general chain rule
         pj = compose([None if a is None else a[:, None] for a in F], xbar)
         out.p, out.pd1, out.pd2 = pj.p, pj.pd1, pj.pd2
         return out

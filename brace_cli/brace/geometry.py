@@ -223,8 +223,9 @@ def _grid_faces(n_h, n_a, base):
     return f
 
 
-def build_brace(skin_vertices, skin_faces, y_bottom, y_top, heights, center_x, cfg=None, axes=("x",)) -> BraceGeometry:
-    """Reference brace S̄ from the skin (docs/design.md 4.4); its design space of `axes` [x]
+def build_brace(skin_vertices, skin_faces, y_bottom, y_top, heights, center_x, cfg=None,
+                design_axes=("x",)) -> BraceGeometry:
+    """Reference brace S̄ from the skin (docs/design.md 4.4); its design space of `design_axes` [x]
     (s, e per height) or [x, z] (also t, f: the anterior–posterior scale and eccentricity).
 
     Structured grid per half: rows at n_heights levels y ∈ [y_bottom, y_top]; at each level a
@@ -298,7 +299,7 @@ def build_brace(skin_vertices, skin_faces, y_bottom, y_top, heights, center_x, c
 
     K = len(h)
     keys = [("scale_bounds", "eccentricity_bounds_m")] + ([("scale_z_bounds", "eccentricity_z_bounds_m")]
-                                                          if tuple(axes) == ("x", "z") else [])
+                                                          if tuple(design_axes) == ("x", "z") else [])
     bounds = np.array([list(map(float, c[k])) for pair in keys for k in pair for _ in range(K)])
     return BraceGeometry(
         vertices=vertices, faces=faces, vertex_half=vertex_half, face_half=face_half,

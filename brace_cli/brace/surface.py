@@ -230,7 +230,7 @@ class BraceSurface:
         xb = inverse_design_map(ell[idx], p, interp, self.center_x, order + 1, design, self.center_z)
         gj = pull_back(self._in_xbar(self._gap_polar, xb.v, order + 1), xb)
         low = lambda a, m: a if order >= m else None  # noqa: E731
-        xbw = Jet(xb.v, low(xb.d1, 1), low(xb.d2, 2), None, xb.p, low(xb.pd1, 2), axes=xb.axes)
+        xbw = Jet(xb.v, low(xb.d1, 1), low(xb.d2, 2), None, xb.p, low(xb.pd1, 2), p_components=xb.p_components)
         wj = pull_back(self._in_xbar(self._window_polar, xb.v, order, side[idx]), xbw)
         w = FieldJet(*(None if a is None else a[:, 0] for a in (wj.v, wj.d1, wj.d2, wj.p, wj.pd1)))
         return idx, normalized_gap(gj, order, design), w

@@ -5,8 +5,8 @@ finite-difference optimisation, if present) and writes
 
 * `subjects.csv`  — Table 1: subject, sex, age_years, height_cm, cobb_deg (rest), tets, skin_triangles
 * `cobb.csv`      — Table 2: subject, cobb_before_deg, cobb_after_deg, reduction_deg, reduction_pct, force_N,
-  and the clinical metrics of report/clinical.CLINICAL_METRICS (peak pressure, apical rotation,
-  kyphosis, lordosis and trunk shift, rest and braced)
+  then those of the clinical metrics of report/clinical.CLINICAL_METRICS (peak pressure, apical
+  rotation, kyphosis, lordosis and trunk shift, rest and braced) that the files have
 * `timing.csv`    — Table 3: subject, steps, time_min, time_per_step_min, fd_steps, fd_time_min,
   fd_time_per_step_min, speedup_total, speedup_per_step (fd columns blank without an fd file)
 
@@ -43,8 +43,7 @@ from brace_cli.report.clinical import CLINICAL_METRICS, PARETO_COLUMNS, load_fro
 log = logging.getLogger("brace.report")
 
 SUBJECT_COLUMNS = ("subject", "sex", "age_years", "height_cm", "cobb_deg", "tets", "skin_triangles")
-COBB_COLUMNS = ("subject", "cobb_before_deg", "cobb_after_deg", "reduction_deg", "reduction_pct", "force_N",
-                *CLINICAL_METRICS)
+COBB_COLUMNS = ("subject", "cobb_before_deg", "cobb_after_deg", "reduction_deg", "reduction_pct", "force_N")
 FAILED_COLUMNS = ("subject", "optimisation", "file", "reason")
 TIMING_COLUMNS = ("subject", "steps", "time_min", "time_per_step_min", "fd_steps", "fd_time_min",
                   "fd_time_per_step_min", "speedup_total", "speedup_per_step")
@@ -343,13 +342,15 @@ def subjects_table(cohort):
 
 
 def cobb_table(cohort):
+    """Table 2; with the clinical metrics (CLINICAL_METRICS) that at least one subject's file has."""
+    extra = [k for k in CLINICAL_METRICS if any(r.metrics.get(k) is not None for r, _ in cohort)]
     rows = []
     for r, _ in cohort:
         before, after = r.metrics.get("cobb_rest_deg"), r.metrics.get("cobb_deg")
         red = before - after if after is not None else None
         rows.append([r.id, before, after, red, _div(100.0 * red, before) if red is not None else None,
-                     r.metrics.get("total_force_N"), *(r.metrics.get(k) for k in CLINICAL_METRICS)])
-    return Table("cobb", COBB_COLUMNS, rows)
+                     r.metrics.get("total_force_N"), *(r.metrics.get(k) for k in extra)])
+    return Table("cobb", COBB_COLUMNS + tuple(extra), rows)
 
 
 def timing_table(cohort):
