@@ -349,7 +349,8 @@ def cobb_table(cohort):
         before, after = r.metrics.get("cobb_rest_deg"), r.metrics.get("cobb_deg")
         red = before - after if after is not None else None
         rows.append([r.id, before, after, red, _div(100.0 * red, before) if red is not None else None,
-                     r.metrics.get("total_force_N"), *(r.metrics.get(k) for k in extra)])
+                     r.metrics.get("total_force_N")])
+        rows[-1] += [r.metrics.get(k) for k in extra]
     return Table("cobb", COBB_COLUMNS + tuple(extra), rows)
 
 
