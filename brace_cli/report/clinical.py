@@ -26,8 +26,8 @@ from brace_cli.report.render import save_figure
 PARETO_COLUMNS = ("subject", "kind", "lambda", "bound", "cobb_deg", "force_N", "objective", "peak_pressure_kPa",
                   "kyphosis_deg", "steps", "seconds", "default")
 #: the /metrics attributes Table 2 adds (report/tables.py)
-CLINICAL_METRICS = ("peak_pressure_kPa", "apical_rotation_rest_deg", "apical_rotation_deg", "kyphosis_rest_deg",
-                    "kyphosis_deg", "lordosis_rest_deg", "lordosis_deg", "trunk_shift_rest_mm", "trunk_shift_mm")
+CLINICAL_METRICS = ("apical_rotation_rest_deg", "apical_rotation_deg", "kyphosis_rest_deg", "kyphosis_deg",
+                    "lordosis_rest_deg", "lordosis_deg", "trunk_shift_rest_mm", "trunk_shift_mm")
 REST_COLOR, BRACED_COLOR = "#8c96a8", "#2f7d4f"
 
 
