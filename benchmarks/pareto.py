@@ -30,7 +30,8 @@ def front_checks(front, opt):
     m = opt.metrics
     k = int(front["attrs"]["default_index"])
     cobb_on_front = float(np.interp(m["total_force_N"], F[order], C[order]))
-    return {"cobb_non_increasing": bool(np.all(rises <= 1e-6)),  # a micro-degree: the optimiser's round-off "largest_cobb_rise_deg": float(max(rises.max(), 0.0)),
+    # non-increasing to a micro-degree (the optimiser's round-off)
+    return {"cobb_non_increasing": bool(np.all(rises <= 1e-6)), "largest_cobb_rise_deg": float(max(rises.max(), 0.0)),
             "front_force_N": F.tolist(), "front_cobb_deg": C.tolist(),
             "opt_cobb_deg": m["cobb_deg"], "opt_force_N": m["total_force_N"], "opt_L": m["objective"],
             "front_L_at_lambda0": float(front["objective"][k]),
