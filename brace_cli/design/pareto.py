@@ -6,7 +6,8 @@
 * `constrained`: the ε-constraint forms, "least Cobb with force ≤ F" (min L_Cobb s.t. F ≤ F_max)
   and "least force with Cobb ≤ target" (min F/F_ref s.t. Ψ ≤ Ψ_max), by an augmented
   Lagrangian (objective_terms.augmented_lagrangian): outer iterations of a warm-started
-  L-BFGS-B with the multiplier update μ ← (μ + ρ c)₊, until c ≤ `tol` and μ has settled.
+  L-BFGS-B with the multiplier update μ ← (μ + ρ c)₊ (and ρ ← 5ρ when the violation fell by
+  less than 4×), until c ≤ `tol` and μ has settled.
 
 Every point is a row dict: kind (`lambda`, `force_max`, `cobb_max`), lam, bound, design, the
 optimum's metrics (cobb_deg, total_force_N, ...), objective, steps, seconds, converged.
@@ -85,7 +86,7 @@ def constrained(rf, p0, bounds, kind, bound, options, force_ref, rho=20.0, outer
     def c(m):
         return m / scale - 1.0, 1.0 / scale
 
-    mu, p, steps = 0.0, np.asarray(p0, float), 0
+    mu, p, steps, last = 0.0, np.asarray(p0, float), 0, math.inf
     for k in range(1, outer + 1):
         rf.objective = Objective(rf.model, extra=base + (Term(kind, measure, augmented_lagrangian(c, rho, mu)),),
                                  terms=terms)
@@ -99,6 +100,9 @@ def constrained(rf, p0, bounds, kind, bound, options, force_ref, rho=20.0, outer
         mu = new_mu
         if cv <= tol and settled:
             break
+        if cv > tol and cv > 0.25 * last:  # the violation fell by less than 4x: a stiffer penalty
+            rho *= 5.0
+        last = cv
     row = _row(kind, math.nan, float(bound), res, t0, outer=k)
     row["steps"], row["multiplier"], row["violation"] = steps, mu, cv
     return row
