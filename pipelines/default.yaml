@@ -165,7 +165,8 @@ optimizer:
 pareto:
   points: 9                    # lambda values, geometric between the two factors (default lambda at the middle)
   lambda_factors: [3.0, 0.3333333333333333]  # first and last lambda / the objective's lambda (decreasing: the force rises)
-  gtol: null                   # L-BFGS-B's projected-gradient tolerance of every point (null: optimizer.gtol)
+  gtol: 5.0e-3                 # L-BFGS-B's projected-gradient tolerance of every point (null: optimizer.gtol);
+                               # 5x the optimiser's: 9 points in about 3 optimisations (docs/objective.md)
   penalty_rho: 20.0            # augmented Lagrangian of the epsilon-constraint forms: penalty parameter
   outer_iterations: 6          # ... at most this many multiplier updates
   constraint_tolerance: 1.0e-3 # ... until the relative violation is below this and the multiplier settled
