@@ -94,6 +94,8 @@ tissue:
 
 design:
   n_heights: 3                 # K design heights -> 2K parameters (s_k, e_k)
+  axes: [x]                    # [x]: lateral scale and eccentricity per height (the paper's); [x, z]: also the
+                               # anterior-posterior scale t_k and eccentricity f_k (4K parameters; docs/brace.md)
   brace_bottom: L4             # vertebra level of the brace's lower rim (the waist)
   brace_top: T5                # vertebra level of the upper rim (just under the armpits)
   interpolation: rounded       # s(y), e(y) between the heights: rounded (the paper's piecewise-linear form,
@@ -117,6 +119,8 @@ brace:
   k_reg_hinge_Nm_per_rad: 0.1  # << strap moment about the hinge (~20 N*m): must not resist closing
   scale_bounds: [0.85, 1.1]    # s_k, dimensionless
   eccentricity_bounds_m: [-0.03, 0.03]  # e_k, metres
+  scale_z_bounds: [0.85, 1.1]  # t_k (design.axes [x, z]), dimensionless
+  eccentricity_z_bounds_m: [-0.03, 0.03]  # f_k (design.axes [x, z]), metres, + anterior
 
 contact:
   k_contact_N_per_m3: 1.0e+7   # penalty: pressure per metre of penetration
@@ -138,6 +142,16 @@ objective:
   reference_cobb_fraction: 0.75
   reference_force_N: 250.0
   reference_area_m2: 0.02
+  # L = sum of the terms of weight > 0 (docs/objective.md, "Objective terms"); the paper's L is cobb + contact
+  terms:
+    cobb: {weight: 1.0}                           # w (Psi/Psi0)^2
+    contact: {weight: 1.0}                        # w lambda 2 k_c W_contact
+    apical_rotation: {weight: 0.0, target_fraction: 0.0}  # w ((psi - t psi_rest)/max(|psi_rest|, 1 deg))^2
+    kyphosis: {weight: 0.0, band_deg: 5.0}        # w (max(0, |K - K_rest| - b)/b)^2, T4-T12
+    lordosis: {weight: 0.0, band_deg: 5.0}        # the same, L1-L5
+    peak_pressure: {weight: 0.0, limit_kPa: 60.0} # w (max(0, P_q - limit)/limit)^2, P_q the p-norm below
+  # smooth peak pressure P_q = 1 kPa (sum_k a_k (p_k/1 kPa)^q / area)^(1/q) over the skin's contact points
+  pressure_norm: {exponent: 8.0, area_m2: 1.0e-4}
 
 optimizer:
   max_iterations: 30           # L-BFGS-B iterations
@@ -146,6 +160,16 @@ optimizer:
   ftol: 1.0e-9                 # relative decrease of L (L is smooth: the projected gradient ends the run)
   tolerance_N: 1.0e-8          # Newton residual of the optimiser's solves: L's round-off (~4e-3 x residual/N,
                                # relative) must stay far below ftol; one more Newton iteration than 1e-3 N
+
+# the Cobb-force front of `brace pareto` (docs/objective.md, "The Pareto front")
+pareto:
+  points: 9                    # lambda values, geometric between the two factors (default lambda at the middle)
+  lambda_factors: [3.0, 0.3333333333333333]  # first and last lambda / the objective's lambda (decreasing: the force rises)
+  gtol: 5.0e-3                 # L-BFGS-B's projected-gradient tolerance of every point (null: optimizer.gtol);
+                               # 5x the optimiser's: 9 points in about 3 optimisations (docs/objective.md)
+  penalty_rho: 20.0            # augmented Lagrangian of the epsilon-constraint forms: penalty parameter
+  outer_iterations: 6          # ... at most this many multiplier updates
+  constraint_tolerance: 1.0e-3 # ... until the relative violation is below this and the multiplier settled
 
 gradient:
   fd_eps: 1.0e-4               # finite-difference step in design units (scale, m)

@@ -13,6 +13,7 @@ from brace_cli.brace.design_map import DesignInterpolation
 from brace_cli.brace.geometry import regularization_stiffness, resolve_brace_config
 from brace_cli.brace.kinematics import BraceMap
 from brace_cli.brace.surface import fit_reference_shell
+from brace_cli.design.metrics import SpineMeasures
 from brace_cli.design.terms import ContactTerm, JointTerm, LoadTerm, PadTerm, RegTerm, StrapTerm, TissueTerm
 from brace_cli.errors import ConfigError
 from brace_cli.mechanics.energies.gap_contact import triangle_rule
@@ -25,7 +26,8 @@ class Model:
     """The scene's System plus everything needed to read results back out.
 
     Attributes: system, layout, Q; trunk, cfg, with_tissue, with_brace; q_sup, q_inf (the
-    endplate directions of the spine's vertebrae); with a brace (else None): brace (its stage-file
+    endplate directions of the spine's vertebrae); spine (design/metrics.SpineMeasures, None for a
+    scene without the whole spine and the pelvis); with a brace (else None): brace (its stage-file
     dict), brace_map, interpolation (the design's `DesignInterpolation`), contact and strap (its
     terms); source: the file the model was read from, for messages (set by the reader; None).
     `pads`: (nodes (k,), force magnitudes (k,), aim points (k,3)) of skin pads on tissue nodes
@@ -35,7 +37,7 @@ class Model:
     def __init__(self, trunk, cfg, brace=None, design=None, source=None, pads=None):
         comps = cfg["scene"]["components"]
         self.trunk, self.cfg = trunk, cfg
-        self.brace = self.brace_map = self.interpolation = self.contact = self.strap = None
+        self.brace = self.brace_map = self.interpolation = self.surface = self.contact = self.strap = None
         self.source = source
         t0, R0 = trunk.rest_translation, trunk.rest_rotation
         self.with_tissue = "tissue" in comps and len(trunk.tets) > 0
@@ -50,7 +52,8 @@ class Model:
         if self.with_brace:
             self.brace = brace
             self.interpolation = DesignInterpolation(brace["heights"], cfg["design"]["interpolation"])
-            self.brace_map = self._brace_map(brace, design, self.interpolation)
+            self.surface = self._surface(brace, cfg["contact"])
+            self.brace_map = self._brace_map(brace, design, self.interpolation, self.surface.center_z)
             groups.insert(0, MappedBody(self.brace_map))
         layout = Layout(groups)
         Q = Quantities(layout)
@@ -71,18 +74,28 @@ class Model:
         self.q_inf = Q.add_bone(spine, trunk.endplate_inf, vector=True)
         if self.with_brace:
             terms += self._brace_terms(Q, layout, node_q)
+        self.spine = SpineMeasures.of(Q, trunk)  # the clinical measures' quantities (design/metrics.py)
         Q.finalize()
         self.layout, self.Q = layout, Q
         self.system = System(layout, Q, terms, node_bone, node_local)
 
     @staticmethod
-    def _brace_map(brace, design, interpolation):
+    def _brace_map(brace, design, interpolation, center_z):
         """The brace's quantities: the strap ends (left, right), then the halves' frames."""
         ns = len(brace["strap_left"])
         ref = np.vstack([brace["strap_left"], brace["strap_right"]])
         half = np.concatenate([np.zeros(ns, int), np.ones(ns, int)])
         p = brace["design_initial"] if design is None else design
-        return BraceMap(ref, half, brace["heights"], brace["center_x"], brace["hinge_point"], p, interpolation)
+        return BraceMap(ref, half, brace["heights"], brace["center_x"], brace["hinge_point"], p, interpolation,
+                        center_z)
+
+    def _surface(self, brace, c):
+        """The halves' smooth inner surface, fitted once to the reference shell."""
+        fades = {k: c[k] for k in ("rim_fade_m", "front_fade_m", "seam_blend_m")}
+        try:
+            return fit_reference_shell(brace["vertices"], brace["half"], brace["center_x"], brace["faces"], fades)
+        except ValueError as exc:
+            raise ConfigError(self.source or "brace", "/brace/vertices", str(exc)) from None
 
     def _brace_terms(self, Q, layout, node_q):
         """The brace's quantities, and its terms: contact (the skin nodes against the halves'
@@ -95,13 +108,8 @@ class Model:
             triangle_rule(c["quadrature_points"])
         except ValueError as exc:
             raise ConfigError("pipeline", "contact.quadrature_points", str(exc)) from None
-        fades = {k: c[k] for k in ("rim_fade_m", "front_fade_m", "seam_blend_m")}
-        try:
-            surface = fit_reference_shell(brace["vertices"], brace["half"], brace["center_x"], brace["faces"], fades)
-        except ValueError as exc:
-            raise ConfigError(self.source or "brace", "/brace/vertices", str(exc)) from None
         self.contact = ContactTerm(node_q, self.trunk.skin_vertices, self.trunk.skin_faces, bq[bm.frame_index],
-                                   surface, self.interpolation, brace["hinge_point"], bm.p,
+                                   self.surface, self.interpolation, brace["hinge_point"], bm.p,
                                    c["k_contact_N_per_m3"], c["smoothing_m"], c["quadrature_points"])
         bcfg = resolve_brace_config(cfg["brace"] or {})
         self.strap = StrapTerm(bq[:ns], bq[ns:2 * ns], bcfg["k_strap_N_per_m"])
@@ -117,6 +125,10 @@ class Model:
         nodes = t.nodes if self.with_tissue else np.zeros((0, 3))
         return State(np.zeros(self.layout.n_mapped), t.rest_translation.copy(),
                      t.rest_rotation.copy(), nodes.copy())
+
+    def rest_measures(self):
+        """The spine measures (rad, m) of the rest state ({} without `spine`)."""
+        return {} if self.spine is None else self.spine.values(self.Q.values(self.rest_state()))
 
     def set_design(self, p):
         """Move the brace (and every term) to design p."""

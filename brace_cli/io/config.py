@@ -208,12 +208,25 @@ LIMITS = {
     "objective.reference_cobb_fraction": (0.0, 1.0, True, False, ""),
     "objective.reference_force_N": (0.0, None, True, False, "N"),
     "objective.reference_area_m2": (0.0, 10.0, True, False, "m^2"),
+    **{f"objective.terms.{t}.weight": (0.0, None, False, False, "") for t in
+       ("cobb", "contact", "apical_rotation", "kyphosis", "lordosis", "peak_pressure")},
+    "objective.terms.apical_rotation.target_fraction": (-1.0, 2.0, False, False, ""),
+    "objective.terms.kyphosis.band_deg": (0.0, 90.0, True, False, "deg"),
+    "objective.terms.lordosis.band_deg": (0.0, 90.0, True, False, "deg"),
+    "objective.terms.peak_pressure.limit_kPa": (0.0, 1e4, True, False, "kPa"),
+    "objective.pressure_norm.exponent": (1.0, 64.0, False, False, ""),
+    "objective.pressure_norm.area_m2": (0.0, 10.0, True, False, "m^2"),
     "optimizer.max_iterations": (1, 100000, False, False, ""),
     "optimizer.max_evaluations": (1, 100000, False, False, ""),
     "optimizer.gtol": (0.0, None, False, False, ""),
     "optimizer.ftol": (0.0, None, False, False, ""),
     "optimizer.tolerance_N": (0.0, 1e3, True, False, "N"),
     "gradient.fd_eps": (0.0, 0.1, True, False, "design units"),
+    "pareto.points": (2, 200, False, False, ""),
+    "pareto.gtol": (0.0, None, False, False, ""),
+    "pareto.penalty_rho": (0.0, 1e8, True, False, ""),
+    "pareto.outer_iterations": (1, 100, False, False, ""),
+    "pareto.constraint_tolerance": (0.0, 1.0, True, False, ""),
 }
 COMPONENTS = ("vertebrae", "ribs", "sternum", "pelvis", "tissue", "brace")
 TISSUE_REGIONS = ("outer_layer", "thoracic_cavity", "abdominal_cavity")  # in labelling order (anatomy/regions.py)
@@ -232,7 +245,11 @@ CHOICES = {
 BOUNDS = {
     "brace.scale_bounds": (1.0, 0.0, 3.0, ""),  # (p0, hard lower, hard upper, unit)
     "brace.eccentricity_bounds_m": (0.0, -0.2, 0.2, " m"),
+    "brace.scale_z_bounds": (1.0, 0.0, 3.0, ""),
+    "brace.eccentricity_z_bounds_m": (0.0, -0.2, 0.2, " m"),
 }
+# list-valued keys with a fixed set of admissible values
+LIST_CHOICES = {"design.axes": (["x"], ["x", "z"])}
 
 
 # Keys of earlier versions that a stored configuration may still hold: dropped when a stage file's
@@ -293,6 +310,9 @@ def check_limits(path, value, source):
               (hi is not None and (value >= hi if hi_open else value > hi))
         if bad or not math.isfinite(value):
             raise ConfigError(source, path, f"expected {_interval(*LIMITS[path])}, got {value!r}")
+    if path in LIST_CHOICES and value not in LIST_CHOICES[path]:
+        raise ConfigError(source, path, "expected one of " + " | ".join(str(v) for v in LIST_CHOICES[path])
+                          + f", got {value!r}")
     if path in CHOICES and value not in CHOICES[path]:
         raise ConfigError(source, path, f"expected one of {'|'.join(CHOICES[path])}, got {value!r}")
     if path == "scene.components":

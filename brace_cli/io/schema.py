@@ -76,6 +76,12 @@ GROUPS = {
            "samples": D(F, ("n_uq_samples", "n_uq_parameters")), "cobb_deg": D(F, ("n_uq_samples",)),
            "force_N": D(F, ("n_uq_samples",)), "converged": D(B, ("n_uq_samples",)),
            "dcobb_dtheta_deg": D(F, ("n_uq_parameters",)), "dforce_dtheta_N": D(F, ("n_uq_parameters",))},
+    "pareto": {"kind": D(S, ("n_points",)), "lambda": D(F, ("n_points",)), "bound": D(F, ("n_points",)),
+               "cobb_deg": D(F, ("n_points",)), "force_N": D(F, ("n_points",)), "objective": D(F, ("n_points",)),
+               "peak_pressure_kPa": D(F, ("n_points",)), "kyphosis_deg": D(F, ("n_points",)),
+               "lordosis_deg": D(F, ("n_points",)), "apical_rotation_deg": D(F, ("n_points",)),
+               "designs": D(F, ("n_points", "n_design")), "steps": D(I, ("n_points",)),
+               "seconds": D(F, ("n_points",)), "converged": D(B, ("n_points",))},
 }
 
 # Attributes of the groups above: name -> dtype; required when written and read, except those
@@ -85,6 +91,7 @@ GROUP_ATTRS = {
     "brace": {"k_strap_N_per_m": F, "y_bottom_m": F, "y_top_m": F},
     "optimization": {"gradient": S, "steps": I, "evaluations": I, "solves": I, "wall_s": F, "converged": B,
                      "message": S, "reason": S, "newton_iterations_total": I, "fd_solve": S, "rejected": I},
+    "pareto": {"lambda_default": F, "default_index": I, "wall_s": F, "first_s": F},
 }
 GROUP_ATTRS["calibration"] = {"test": S, "measured_cobb_deg": F, "calibrated_cobb_deg": F, "residual_deg": F,
                               "factor": F, "iterations": I, "evaluations": I, "input_sha256": S}

@@ -11,6 +11,8 @@ Per subject (`subject_figures`):
   height) and posterior/anterior 3D views coloured by pressure.
 * `<id>_convergence.png` — objective, Cobb angle and force per optimisation step, and objective
   against wall time; adjoint and finite differences overlaid.
+* `<id>_sagittal.png`    — the sagittal profile at rest and braced (report/clinical.py); with a
+  pareto file also `<id>_pareto.png` (`pareto_figure`, called by report/tables.py).
 And `cohort.png` (`cohort_figure`): Cobb before/after and force per subject, and run times.
 Each function writes the PNG to `path` and returns the path; with `path=None` it returns the
 matplotlib Figure instead, whose artists hold the numbers drawn (tests/test_end_to_end.py).
@@ -24,14 +26,13 @@ from pathlib import Path
 
 import numpy as np
 from matplotlib import cm, colormaps, colors
-from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import LineCollection, PolyCollection
 from matplotlib.figure import Figure
 
 from brace_cli.anatomy.cobb import cobb_angle
 from brace_cli.brace.geometry import design_transform
-from brace_cli.io.atomic import atomic_path
-from brace_cli.report.render import Layer, frame, render, view_basis
+from brace_cli.report.clinical import pareto_figure, sagittal_figure
+from brace_cli.report.render import Layer, frame, render, save_figure, view_basis
 
 SKIN = np.array([0.93, 0.78, 0.66])
 BRACE = np.array([0.50, 0.30, 0.78])
@@ -39,17 +40,15 @@ ADJ_COLOR, FD_COLOR = "#1f5fa8", "#d9731a"
 BEFORE_COLOR, AFTER_COLOR = "#8c96a8", "#2f7d4f"
 
 
-def _save(fig, path, dpi):
-    FigureCanvasAgg(fig)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=dpi, facecolor=fig.get_facecolor())
-    return path
+_save = save_figure
 
 
 def _initial_brace(a):
     """Initial design applied to the reference brace (before any strap/contact motion)."""
     cx = float(a["brace/center_x_m"]) if "brace/center_x_m" in a else 0.0
-    d, _ = design_transform(a["brace/vertices"], a["brace/design_initial"], a["brace/heights_m"], cx)
+    # an [x, z] design's initial part is the identity too, whatever its axis z
+    d, _ = design_transform(a["brace/vertices"], a["brace/design_initial"], a["brace/heights_m"], cx,
+                            center_z=float(np.mean(a["brace/vertices"][:, 2])))
     return d
 
 
@@ -436,4 +435,9 @@ def subject_figures(r, rf, outdir, dpi=110):
     return [trunk_figure(r, outdir / f"{r.id}_trunk.png", dpi),
             spine_figure(r, outdir / f"{r.id}_spine.png", dpi),
             pressure_figure(r, outdir / f"{r.id}_pressure.png", dpi),
-            convergence_figure(r, rf, outdir / f"{r.id}_convergence.png", dpi)]
+            convergence_figure(r, rf, outdir / f"{r.id}_convergence.png", dpi),
+            sagittal_figure(r, outdir / f"{r.id}_sagittal.png", dpi)]
+
+
+__all__ = ["trunk_figure", "spine_figure", "pressure_figure", "convergence_figure", "cohort_figure",
+           "subject_figures", "pareto_figure", "sagittal_figure"]

@@ -4,7 +4,9 @@
 finite-difference optimisation, if present) and writes
 
 * `subjects.csv`  — Table 1: subject, sex, age_years, height_cm, cobb_deg (rest), tets, skin_triangles
-* `cobb.csv`      — Table 2: subject, cobb_before_deg, cobb_after_deg, reduction_deg, reduction_pct, force_N
+* `cobb.csv`      — Table 2: subject, cobb_before_deg, cobb_after_deg, reduction_deg, reduction_pct, force_N,
+  then those of the clinical metrics of report/clinical.CLINICAL_METRICS (peak pressure, apical
+  rotation, kyphosis, lordosis and trunk shift, rest and braced) that the files have
 * `timing.csv`    — Table 3: subject, steps, time_min, time_per_step_min, fd_steps, fd_time_min,
   fd_time_per_step_min, speedup_total, speedup_per_step (fd columns blank without an fd file)
 
@@ -17,6 +19,8 @@ A subject whose optimisation failed (an input `opt.h5` that does not exist, with
 record `opt.h5.failed` of `brace optimize --record-failure` beside it; io/failure.py) is a row
 of Table 1, a row with blanks in Tables 2 and 3, and a row of `failed.csv` / `failed.md`
 (subject, stage, file, reason), written only when something failed; likewise a failed fd run.
+With a `pareto.h5` beside a subject's `opt.h5` (`brace pareto`), `pareto.csv` / `.md` and
+`<id>_pareto.png` (report/clinical.py).
 """
 from __future__ import annotations
 
@@ -34,6 +38,7 @@ from brace_cli.errors import InputError
 from brace_cli.io.atomic import atomic_path
 from brace_cli.io.failure import read_failure, record_path
 from brace_cli.io.stagefile import open_stage, read
+from brace_cli.report.clinical import CLINICAL_METRICS, PARETO_COLUMNS, load_front, pareto_rows, pareto_sibling
 from brace_cli.report.uq import uq_intervals, write_intervals
 
 log = logging.getLogger("brace.report")
@@ -52,6 +57,8 @@ MD_FORMATS = {
     "force_N": ".1f", "N_per_deg": ".1f", "strap_tension_N": ".1f", "peak_pressure_kPa": ".1f", "steps": ".1f",
     "time_min": ".2f", "time_per_step_min": ".3f", "fd_steps": ".1f",
     "fd_time_min": ".2f", "fd_time_per_step_min": ".3f", "speedup_total": ".1f", "speedup_per_step": ".1f",
+    **{k: ".1f" for k in CLINICAL_METRICS}, "lambda": ".3g", "bound": ".4g", "objective": ".4f",
+    "seconds": ".1f", "default": ".0f",
 }
 MD_SUFFIX = {"speedup_total": "×", "speedup_per_step": "×"}
 
@@ -158,7 +165,7 @@ def load_result(path, with_arrays=True):
         for k in ("cobb_upper_end", "cobb_lower_end"):
             if "metrics" in f and k in f["metrics"].attrs:
                 metrics[k] = _attr(f, "metrics", k, str, path)
-        for k in ("objective", "peak_pressure_kPa", "strap_tension_N"):
+        for k in ("objective", "peak_pressure_kPa", "strap_tension_N", *CLINICAL_METRICS):
             if "metrics" in f and k in f["metrics"].attrs:
                 metrics[k] = _attr(f, "metrics", k, float, path)
         opt = {"gradient": _attr(f, "optimization", "gradient", str, path),
@@ -338,6 +345,8 @@ def subjects_table(cohort):
 
 
 def cobb_table(cohort):
+    """Table 2; with the clinical metrics (CLINICAL_METRICS) that at least one subject's file has."""
+    extra = [k for k in CLINICAL_METRICS if any(r.metrics.get(k) is not None for r, _ in cohort)]
     rows = []
     for r, _ in cohort:
         before, after = r.metrics.get("cobb_rest_deg"), r.metrics.get("cobb_deg")
@@ -346,7 +355,8 @@ def cobb_table(cohort):
         rows.append([r.id, before, after, red, _div(100.0 * red, before) if red is not None else None,
                      force, _div(force, red) if red is not None and red > 0 else None,  # N per degree
                      r.metrics.get("strap_tension_N"), r.metrics.get("peak_pressure_kPa")])
-    return Table("cobb", COBB_COLUMNS, rows)
+        rows[-1] += [r.metrics.get(k) for k in extra]
+    return Table("cobb", COBB_COLUMNS + tuple(extra), rows)
 
 
 def timing_table(cohort):
@@ -436,6 +446,7 @@ TITLES = {
     "cobb": "Table 2 — in-brace Cobb angle before/after optimisation and total contact force",
     "timing": "Table 3 — optimisation time: adjoint (ours) vs finite differences (fd); minutes",
     "failed": "Failed optimisations (no equilibrium; blank rows in Tables 2 and 3)",
+    "pareto": "Cobb–force fronts (`brace pareto`): one row per point; default = the configuration's λ",
 }
 
 
@@ -487,7 +498,9 @@ def build_report(paths, outdir, fd_suffix="_fd", figures=True, dpi=110):
     tables = [subjects_table(cohort), cobb_table(cohort), timing_table(cohort)]
     failed = failed_table(cohort)
     written = []
-    for t in tables + ([failed] if failed.rows else []):
+    fronts = {r.id: load_front(p, r.id) for r, _ in cohort if not r.failed and (p := pareto_sibling(r.path))}
+    pareto = Table("pareto", PARETO_COLUMNS, [row for sid, f in fronts.items() for row in pareto_rows(sid, f)])
+    for t in tables + ([failed] if failed.rows else []) + ([pareto] if pareto.rows else []):
         written += write_table(t, outdir)
     intervals = uq_intervals(paths)  # the uncertainty studies beside the opt files, if any
     if intervals:
@@ -497,6 +510,8 @@ def build_report(paths, outdir, fd_suffix="_fd", figures=True, dpi=110):
         from brace_cli.report import figures as fg  # noqa: PLC0415 (matplotlib: 0.5 s, not for --no-figures)
         for r, rf in done:
             written += fg.subject_figures(r, rf, outdir, dpi=dpi)
+            if r.id in fronts:
+                written.append(fg.pareto_figure(r.id, fronts[r.id], r.metrics, outdir / f"{r.id}_pareto.png", dpi))
         written.append(fg.cohort_figure(done, outdir / "cohort.png", dpi=dpi))
     for line in summary_lines(cohort, tables):
         log.info("%s", line)
