@@ -7,7 +7,6 @@ import fcntl
 import os
 import signal
 import subprocess
-import threading
 
 import numpy as np
 import pytest
@@ -100,39 +99,30 @@ def test_130_interrupted(coarse_s1, tmp_path):
     """SIGINT (Ctrl-C) in the middle of an optimisation's first Newton solve: code 130, one line,
     no output file.
 
-    On a fresh clone (cold numba cache) a first SIGINT was twice not acted on and the run
-    finished with exit 0 (not diagnosed; warm-cache runs act on the first one), so the signal is
-    repeated every 3 s, as a user presses Ctrl-C again, at most 20 times."""
+    The child gets SIGINT's default disposition: a suite started in the background by a shell
+    without job control (`make test &`) inherits SIGINT ignored, and Python then installs no
+    KeyboardInterrupt handler (the run would finish with exit 0, as a background job should)."""
     out = tmp_path / "opt.h5"
     # a one-page pipe: the child blocks once it is 4 KB of log ahead of this reader, so on a loaded
     # machine it cannot finish the optimisation before the signal arrives
     r, w = os.pipe()
     fcntl.fcntl(w, fcntl.F_SETPIPE_SZ, 4096)
     p = subprocess.Popen(BRACE + ["-v", "optimize", str(coarse_s1 / "sim.h5"), "-o", str(out)], cwd=ROOT,
-                         stdout=subprocess.DEVNULL, stderr=w)
+                         stdout=subprocess.DEVNULL, stderr=w,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     os.close(w)
     p.stderr = os.fdopen(r, "r")
-    seen, tail = [], []
+    seen = []
     try:
         for line in p.stderr:
             seen.append(line)
             if line.startswith("newton equilibrium it  1 "):
+                os.kill(p.pid, signal.SIGINT)
                 break
         else:
             pytest.fail("no Newton iteration seen:\n" + "".join(seen[-20:]))
-        reader = threading.Thread(target=lambda: tail.append(p.stderr.read()), daemon=True)
-        reader.start()
-        code = None
-        for _ in range(20):
-            os.kill(p.pid, signal.SIGINT)
-            try:
-                code = p.wait(timeout=3.0)
-                break
-            except subprocess.TimeoutExpired:
-                continue
-        code = p.wait(timeout=120) if code is None else code
-        reader.join(timeout=30)
-        rest = "".join(tail)
+        rest = p.stderr.read()
+        code = p.wait(timeout=120)
     finally:
         if p.poll() is None:
             p.kill()
