@@ -46,7 +46,7 @@ def test_same_seed_same_arrays_for_any_jobs(opt, tmp_path):
     a = bc.uq(opt, samples=6, seed=3, jobs=1).save(tmp_path / "a.h5")
     b = bc.uq(opt, samples=6, seed=3, jobs=2).save(tmp_path / "b.h5")
     ga, gb = read_uq(tmp_path / "a.h5"), read_uq(tmp_path / "b.h5")
-    for key in ("ranges", "samples", "cobb_deg", "force_N", "converged", "dcobb_dtheta_deg", "dforce_dtheta_N"):
+    for key in ("ranges", "samples", "cobb_deg", "force_N", "converged", "sensitivity"):
         assert ga[key].tobytes() == gb[key].tobytes(), key
     write_csv(tmp_path / "a.csv", a.uq)
     write_csv(tmp_path / "b.csv", b.uq)
@@ -73,9 +73,9 @@ def test_narrow_ranges_match_the_first_order_prediction(opt):
     S1 run, docs/uncertainty.md), and each sample within 10 % of the std from its prediction (16 samples)."""
     out = bc.uq(opt, samples=16, seed=5, jobs=2, overrides={"uq.relative_width": 0.02}).uq
     a, dt = out["attrs"], out["samples"] - 1.0
-    for q, key, grad, nominal in (("cobb", "cobb_deg", "dcobb_dtheta_deg", "cobb_nominal_deg"),
-                                  ("force", "force_N", "dforce_dtheta_N", "force_nominal_N")):
-        lin = a[nominal] + dt @ out[grad]
+    for q, key, col, nominal in (("cobb", "cobb_deg", 0, "cobb_nominal_deg"),
+                                 ("force", "force_N", 1, "force_nominal_N")):
+        lin = a[nominal] + dt @ out["sensitivity"][:, col]
         got = out[key]
         assert abs(got.std(ddof=1) - lin.std(ddof=1)) <= 0.1 * lin.std(ddof=1), q
         assert abs(got.mean() - lin.mean()) <= 0.1 * lin.std(ddof=1), q

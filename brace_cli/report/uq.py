@@ -11,7 +11,7 @@ def read_uq(path):
     """The /uq group of a uq file as a dict (datasets, `attrs`); StageFileError if it has none."""
     with open_stage(path, ("opt",)) as f:
         g = read_group(f, "uq", {})
-    g["names"] = list(g["names"])
+    g["parameter_names"] = list(g["parameter_names"])
     return g
 
 

@@ -7,7 +7,7 @@ from matplotlib.figure import Figure
 def uq_figure(path, group, subject_id=""):
     """Histograms of the sampled in-brace Cobb angle and force (nominal and first-order mean ± std
     marked) and the sensitivity bars dCobb/dθ, dF/dθ; PNG at `path`."""
-    names = list(group["names"])
+    names = list(group["parameter_names"])
     a = group["attrs"]
     ok = np.asarray(group["converged"], bool)
     fig = Figure(figsize=(10, 7))
@@ -24,7 +24,7 @@ def uq_figure(path, group, subject_id=""):
         h.set_xlabel(f"in-brace {label} ({unit})")
         h.set_ylabel("samples")
         h.legend(fontsize=8)
-        grad = np.asarray(group["dcobb_dtheta_deg" if col == 0 else "dforce_dtheta_N"])
+        grad = np.asarray(group["sensitivity"])[:, col]  # dCobb/dθ, dF/dθ
         b = ax[1, col]
         b.barh(range(len(names)), grad, color="C1")
         b.set_yticks(range(len(names)), names, fontsize=8)

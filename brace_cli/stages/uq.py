@@ -141,8 +141,8 @@ def uq(stage, samples=200, seed=0, jobs=1, chunk=None, pipeline=None, overrides=
              "cobb_first_order_mean_deg": pred_c[0], "cobb_first_order_std_deg": pred_c[1],
              "force_first_order_mean_N": pred_f[0], "force_first_order_std_N": pred_f[1],
              "n_failed": int((~ok).sum()), "input_sha256": src.file_sha256 or ""}
-    group = {"names": names, "ranges": ranges, "samples": theta[i0:i1], "cobb_deg": cobb, "force_N": force,
-             "converged": ok, "dcobb_dtheta_deg": dcobb, "dforce_dtheta_N": dforce, "attrs": attrs}
+    group = {"parameter_names": names, "ranges": ranges, "samples": theta[i0:i1], "cobb_deg": cobb, "force_N": force,
+             "converged": ok, "sensitivity": np.column_stack([dcobb, dforce]), "attrs": attrs}
     log.info("%s: %d samples (%s), %d failed, %.1f s (%d jobs): Cobb %.2f +- %.2f deg (first order %.2f +- %.2f), "
              "force %.1f +- %.1f N", src.trunk.subject["id"], i1 - i0, dist, attrs["n_failed"], wall, jobs, sc[0],
              sc[1], pred_c[0], pred_c[1], sf[0], sf[1])
@@ -155,7 +155,7 @@ def uq(stage, samples=200, seed=0, jobs=1, chunk=None, pipeline=None, overrides=
 def write_csv(path, group):
     """The samples as CSV: sample index, the scales, Cobb (deg), force (N), converged; floats in
     repr (shortest round-trip) form, so equal arrays give equal files."""
-    names = list(group["names"])
+    names = list(group["parameter_names"])
     i0 = int(group["attrs"]["first_sample"])
     with open(path, "w", newline="") as f:
         w = csv.writer(f, lineterminator="\n")
@@ -167,8 +167,8 @@ def write_csv(path, group):
 
 @dataclasses.dataclass(kw_only=True, eq=False)
 class UQStage(OptStage):
-    """uq.h5: the opt stage with /uq (`uq`: names, ranges, samples, cobb_deg, force_N, converged,
-    dcobb_dtheta_deg, dforce_dtheta_N and its attributes under `attrs`)."""
+    """uq.h5: the opt stage with /uq (`uq`: parameter_names, ranges, samples, cobb_deg, force_N,
+    converged, sensitivity (P, 2: dCobb/dθ deg, dF/dθ N) and its attributes under `attrs`)."""
     uq: dict = None
 
     def _write_groups(self, f, dims):
