@@ -161,6 +161,12 @@ optimizer:
   gtol: 1.0e-3                 # projected gradient, in the scaled variables (optimization.py; docs/objective.md)
   ftol: 1.0e-9                 # relative decrease of L (L is smooth: the projected gradient ends the run)
   predict: true                # adjoint: start each design from x + (dx/dp)(p - p_x) (docs/solver.md)
+  cobb: fixed_ends             # fixed_ends: L-BFGS-B on L, the end vertebrae re-chosen per evaluation (the paper's);
+                               # epigraph: the Cobb angle's maximum as constraints, SLSQP (docs/objective.md)
+  epigraph_margin: 0.5         # epigraph: constrain the pairs within this fraction of the largest Cobb angle
+  epigraph_ftol: 1.0e-9        # epigraph: SLSQP's tolerance on the change of L
+  epigraph_rounds: 3           # epigraph: at most this many SLSQP runs (A grows when a new pair is the largest)
+  epigraph_max_iterations: 80  # epigraph: SLSQP iterations of all runs (it takes about twice L-BFGS-B's steps)
   tolerance_N: 1.0e-8          # Newton residual of the optimiser's solves: L's round-off (~4e-3 x residual/N,
                                # relative) must stay far below ftol; one more Newton iteration than 1e-3 N
 

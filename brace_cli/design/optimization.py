@@ -23,7 +23,8 @@ log = logging.getLogger("brace.optimize")
 HISTORY_COLUMNS = ("objective", "cobb_deg", "force_N", "gradient_norm", "seconds", "evaluations",
                    "projected_gradient")
 #: Why an optimisation ended (`/optimization@reason`).
-REASONS = ("gradient", "ftol", "max_iterations", "max_evaluations", "line_search", "rejected")
+REASONS = ("gradient", "ftol", "max_iterations", "max_evaluations", "line_search", "rejected",
+           "kkt")  # kkt: SLSQP's criterion, in the epigraph form (design/epigraph.py)
 
 
 class TooManyRejected(ConvergenceError):
@@ -111,8 +112,9 @@ class DesignProblem:
         self.cache = {}
         return self.L_max + 1.0, self.last[4]
 
-    def fd_gradient(self, p, L0, ends, base_state, start=None):
-        """Eq. 11: one extra equilibrium per parameter (two for central differences).
+    def fd_gradient(self, p, L0, ends, base_state, start=None, value=None):
+        """Eq. 11: one extra equilibrium per parameter (two for central differences). `value`:
+        (state, ends) -> the differenced quantity, L by default (a vector: g is (P, its size)).
 
         fd_solve "fresh": every perturbed design is solved the way the optimiser solves a design,
         from the same start as the base evaluation (`start`, the previous evaluation's
@@ -131,14 +133,15 @@ class DesignProblem:
                 self.eq.restore(base)
                 try:
                     s, _ = self.eq.solve(q, state=s0)
-                    return self.rf.value(s, ends)
+                    return self.rf.value(s, ends) if value is None else value(s, ends)
                 except ConvergenceError as exc:
                     log.warning("no equilibrium at perturbed design %s from the %s (%s)",
                                 np.array2string(q, precision=6), "start" if k == 0 else "base equilibrium", exc)
                     self.fd_retries += k == 0 and len(starts) > 1
             return None
 
-        g = np.zeros_like(p)
+        L0 = np.asarray(L0, float)
+        g = np.zeros((len(p), *L0.shape))
         for i in range(len(p)):
             e = np.zeros_like(p)
             e[i] = self.eps
@@ -176,6 +179,9 @@ def optimize(rf, p0, bounds, method="adjoint", options=None, fd_eps=1e-4, fd_sch
     evaluation), solves, rejected, fd_retries, fd_flipped; scale (σ of the scaled variables) and
     hess_inv (L-BFGS-B's inverse Hessian in them, a LinearOperator; None if it stopped early)."""
     opt = options if options is not None else pipeline_defaults()["optimizer"]
+    if opt.get("cobb", "fixed_ends") == "epigraph":
+        from brace_cli.design.epigraph import optimize_epigraph
+        return optimize_epigraph(rf, p0, bounds, method, opt, fd_eps, fd_scheme, fd_solve, on_step)
     prob = DesignProblem(rf, method, fd_eps, fd_scheme, fd_solve, predict=opt.get("predict", True))
     history = []
     t0 = time.perf_counter()

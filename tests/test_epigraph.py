@@ -1,0 +1,140 @@
+"""The epigraph form of the Cobb angle's maximum (design/epigraph.py): the tilts and their
+derivatives against closed forms and finite differences, the competing pairs, the direct
+derivatives against the adjoint and against independent solves, and the optimiser against
+L-BFGS-B where L is smooth (coarse S1, one curve)."""
+import numpy as np
+import pytest
+
+from brace_cli.anatomy.cobb import _tilt_and_grad
+from brace_cli.design.epigraph import EpigraphProblem, competing_pairs, tilts_and_gradients
+from brace_cli.design.objective import ReducedObjective
+from brace_cli.design.optimization import REASONS, DesignProblem, optimize
+from brace_cli.errors import InputError
+from brace_cli.io.config import pipeline_defaults
+from brace_cli.stages.engine import model_of
+
+
+def test_tilts_and_gradients_closed_form():
+    """α = atan(v_y/v_x) of hand-built directions, the gradient equal to the scalar form and to
+    central differences (rate 2)."""
+    ang = np.radians([-40.0, -5.0, 0.0, 12.5, 60.0])
+    V = np.stack([np.cos(ang), np.sin(ang), np.full(5, 0.3)], axis=1) * np.array([[2.0], [1.0], [0.5], [1.0], [3.0]])
+    V[1] *= -1  # the endplate line has no orientation: v and −v give the same tilt
+    a, G = tilts_and_gradients(V)
+    assert np.allclose(a, ang, atol=1e-12)
+    for k in range(5):
+        assert np.allclose(G[k], _tilt_and_grad(V[k])[1], rtol=1e-13, atol=0)
+    d = np.random.default_rng(0).normal(size=V.shape)
+    errs = []
+    for h in (1e-3, 1e-4):
+        fd = (tilts_and_gradients(V + h * d)[0] - tilts_and_gradients(V - h * d)[0]) / (2 * h)
+        errs.append(np.max(np.abs(fd - np.einsum("ni,ni->n", G, d))))
+    assert errs[1] < errs[0] / 50  # second-order remainder: 100x per decade
+
+
+def test_competing_pairs_holds_the_largest_and_the_margin():
+    a_sup = np.radians([10.0, 9.0, 2.0, -8.0])
+    a_inf = np.radians([9.5, 1.0, -8.5, -7.0])
+    i, j, s = competing_pairs(a_sup, a_inf, margin=0.1)
+    psi = np.abs(a_sup[:, None] - a_inf[None, :])
+    best = np.degrees(max(psi[r, c] for r in range(4) for c in range(r, 4)))
+    assert best == pytest.approx(np.degrees(cobb_angle_from_tilts(a_sup, a_inf)))
+    got = {(int(r), int(c)) for r, c in zip(i, j)}
+    want = {(r, c) for r in range(4) for c in range(r, 4) if np.degrees(psi[r, c]) >= 0.9 * best}
+    assert got == want and (0, 2) in got and all(r <= c for r, c in got)
+    assert np.all(s == np.sign(a_sup[i] - a_inf[j]))
+
+
+def cobb_angle_from_tilts(a_sup, a_inf):
+    d = np.abs(a_sup[:, None] - a_inf[None, :])
+    return max(d[r, c] for r in range(len(d)) for c in range(r, len(d)))
+
+
+@pytest.fixture(scope="module")
+def coarse_rf(coarse_s1):
+    model = model_of(coarse_s1 / "brace.h5")
+    rf = ReducedObjective(model)
+    rf.equilibrium.settings.tolerance_N = 1e-8
+    return rf
+
+
+def _design(rf, frac=0.05, seed=1):
+    b = rf.model.brace
+    p0 = np.asarray(b["design_initial"], float)
+    lo, hi = np.asarray(b["design_bounds"], float).T
+    return p0 + frac * (hi - lo) * np.random.default_rng(seed).uniform(-1, 1, len(p0)), hi - lo
+
+
+def test_direct_derivatives_match_the_adjoint_and_independent_solves(coarse_rf):
+    """At an interior design: L_rest + ℓ(Ψ) with the largest pair, from the direct derivatives,
+    equals L and the adjoint dL/dp; every output's derivative along a direction agrees with
+    central differences of independent solves (1e-4 relative to the largest); the end
+    vertebrae's tilts equal the Cobb angle."""
+    rf = coarse_rf
+    p, span = _design(rf)
+    prob = EpigraphProblem(rf, "adjoint", predict=False)
+    y, J = prob.evaluate(p)
+    _, state, m, L, g = prob.last
+    L_adj, g_adj = rf.gradient(state)
+    nv = len(prob.q_sup)
+    i, j = rf.end_vertebrae(state)
+    psi = abs(y[1 + i] - y[1 + nv + j])
+    assert np.degrees(psi) == pytest.approx(m["cobb_deg"], rel=1e-12)
+    assert y[0] + prob.cobb_part(psi / prob.psi0)[0] == pytest.approx(L_adj, rel=1e-12)
+    assert np.allclose(g, g_adj, rtol=0, atol=1e-7 * np.max(np.abs(g_adj)))
+    d = np.random.default_rng(2).normal(size=len(p)) * 0.01 * span
+    h = 1e-3
+    yp, _ = EpigraphProblem(rf, "adjoint", predict=False).evaluate(p + h * d)
+    ym, _ = EpigraphProblem(rf, "adjoint", predict=False).evaluate(p - h * d)
+    fd, an = (yp - ym) / (2 * h), J @ d
+    assert np.max(np.abs(fd - an)) <= 1e-4 * np.max(np.abs(an)), np.max(np.abs(fd - an)) / np.max(np.abs(an))
+    assert np.any(np.abs(an[1:]) > 1e-3 * np.max(np.abs(an)))  # the tilts move with the design
+
+
+def test_fd_outputs_match_the_direct_ones(coarse_rf):
+    """With finite differences (Eq. 11, central) the same outputs' derivatives as the direct
+    method, to the step's truncation."""
+    rf = coarse_rf
+    p, _ = _design(rf, seed=3)
+    y, J = EpigraphProblem(rf, "adjoint", predict=False).evaluate(p)
+    y_fd, J_fd = EpigraphProblem(rf, "fd", fd_eps=1e-5, fd_scheme="central", predict=False).evaluate(p)
+    assert np.allclose(y_fd, y, rtol=0, atol=1e-9)
+    assert np.max(np.abs(J_fd - J)) <= 1e-4 * np.max(np.abs(J)), np.max(np.abs(J_fd - J)) / np.max(np.abs(J))
+
+
+def test_epigraph_reaches_the_lbfgsb_optimum_where_L_is_smooth(coarse_rf):
+    """Coarse S1 has one curve: L is smooth near its optimum, where L-BFGS-B ends on the
+    gradient. The epigraph form reaches an L no higher (to 1e-4), the same Cobb angle and force
+    within 0.05° and 1 %, and its result is the iterate of least L in its history."""
+    rf = coarse_rf
+    b = rf.model.brace
+    opt = dict(pipeline_defaults()["optimizer"])
+    base = optimize(rf, b["design_initial"], b["design_bounds"], "adjoint", opt)
+    rf.equilibrium.start_from(rf.model.rest_state(), None)
+    epi = optimize(rf, b["design_initial"], b["design_bounds"], "adjoint", dict(opt, cobb="epigraph"))
+    assert base["reason"] == "gradient" and epi["reason"] in REASONS
+    Lb, Le = base["last"][3], epi["last"][3]
+    assert Le <= Lb + 1e-4 * abs(Lb), (Le, Lb)
+    mb, me = base["last"][2], epi["last"][2]
+    assert abs(me["cobb_deg"] - mb["cobb_deg"]) < 0.05
+    assert abs(me["total_force_N"] - mb["total_force_N"]) < 0.01 * mb["total_force_N"]
+    assert Le == pytest.approx(np.min(epi["history"][:, 0]), rel=1e-12)
+    assert epi["hess_inv"] is None and np.all(np.isnan(epi["history"][:, 6]))
+
+
+def test_epigraph_refuses_a_cobb_term_that_decreases(coarse_rf):
+    """The epigraph form equals min L only when the Cobb terms are nondecreasing in Ψ."""
+    rf = coarse_rf
+    b = rf.model.brace
+    obj = rf.objective
+    saved = list(obj.terms)
+    try:
+        t = next(t for t in obj.terms if t.measure == "cobb")
+        t_bad = type(t)(t.name, t.measure, lambda m: (-m, -1.0))
+        obj.terms = [t_bad if x is t else x for x in obj.terms]
+        with pytest.raises(InputError, match="optimizer.cobb"):
+            optimize(rf, b["design_initial"], b["design_bounds"], "adjoint",
+                     dict(pipeline_defaults()["optimizer"], cobb="epigraph"))
+    finally:
+        obj.terms = saved
+    assert isinstance(DesignProblem(rf), DesignProblem)
