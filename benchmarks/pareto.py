@@ -48,6 +48,8 @@ def main(argv=None):
     ap.add_argument("--suffix", default="")
     a = ap.parse_args(argv)
     out = {}
+    # warm-up, not timed: the compiled kernels load from numba's cache once per process (~1-2 s)
+    bc.optimize(Path(a.work) / a.subjects.split(",")[0] / "sim.h5", overrides=["optimizer.max_iterations=1"])
     for sid in a.subjects.split(","):
         sim = Path(a.work) / sid / "sim.h5"
         t0, c0 = time.perf_counter(), time.process_time()

@@ -22,7 +22,8 @@ The keys (ratios measured in one run; absolute figures beside them):
   design change (median over 3 changes, each warm-started from the previous equilibrium).
 * fd_over_adjoint_K3/K6/K12: `optimize` time with finite-difference gradients / with adjoint
   gradients, same subject (S1, default mesh), same settings, design space of K heights, both
-  capped at the same number of L-BFGS iterations (--fd-steps, default 5), both starting cold.
+  capped at the same number of L-BFGS iterations (--fd-steps, default 5), both starting cold,
+  both with L-BFGS-B on L (`optimizer.cobb fixed_ends`: the paper's optimiser for both gradients).
   FD as in the paper (Eq. 11, `gradient.fd_solve fresh`: each perturbed design is solved the way
   the optimiser solves a design, from the same start: the previous evaluation's equilibrium).
   fd_warm_over_adjoint_K*: the same with warm FD (each perturbed equilibrium from the base one,
@@ -239,7 +240,9 @@ def child_optimize(path, method, steps):
     method: adjoint, fd (perturbed designs solved fresh, the default) or fdwarm (warm FD)."""
     fd_solve = "warm" if method == "fdwarm" else "fresh"
     method = "fd" if method == "fdwarm" else method
-    model = _load(path, [f"optimizer.max_iterations={steps}"] if steps else [])
+    # both gradients drive the same optimiser, the paper's L-BFGS-B on L (`auto` would give the
+    # adjoint the epigraph form and FD L-BFGS-B: a comparison of optimisers, not of gradients)
+    model = _load(path, ["optimizer.cobb=fixed_ends"] + ([f"optimizer.max_iterations={steps}"] if steps else []))
     cfg, b = model.cfg, model.brace
     rf = ReducedObjective(model, optimizer_settings(cfg))
     ev = rf.equilibrium

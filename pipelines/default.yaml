@@ -156,17 +156,20 @@ objective:
   pressure_norm: {exponent: 8.0, area_m2: 1.0e-4}
 
 optimizer:
-  max_iterations: 30           # L-BFGS-B iterations
+  max_iterations: 30           # L-BFGS-B iterations (epigraph: SLSQP's, all its rounds together)
   max_evaluations: 60
   gtol: 1.0e-3                 # projected gradient, in the scaled variables (optimization.py; docs/objective.md)
   ftol: 1.0e-9                 # relative decrease of L (L is smooth: the projected gradient ends the run)
   predict: true                # adjoint: start each design from x + (dx/dp)(p - p_x) (docs/solver.md)
-  cobb: fixed_ends             # fixed_ends: L-BFGS-B on L, the end vertebrae re-chosen per evaluation (the paper's);
-                               # epigraph: the Cobb angle's maximum as constraints, SLSQP (docs/objective.md)
+  cobb: auto                   # how L's Cobb angle (a maximum over end-vertebra pairs) is optimised (docs/objective.md):
+                               # fixed_ends: L-BFGS-B on L, the end vertebrae re-chosen per evaluation (the paper's);
+                               # epigraph: the maximum as constraints, SLSQP; auto: epigraph with adjoint gradients,
+                               # fixed_ends with finite differences (their truncation stalls SLSQP)
   epigraph_margin: 0.5         # epigraph: constrain the pairs within this fraction of the largest Cobb angle
-  epigraph_ftol: 1.0e-9        # epigraph: SLSQP's tolerance on the change of L
+  epigraph_ftol: 1.0e-9        # epigraph: SLSQP's tolerance on the change of the objective
+  epigraph_rtol: 0.0           # epigraph: also end when L fell by less than this (relative) in each of 2 iterations
   epigraph_rounds: 3           # epigraph: at most this many SLSQP runs (A grows when a new pair is the largest)
-  epigraph_max_iterations: 80  # epigraph: SLSQP iterations of all runs (it takes about twice L-BFGS-B's steps)
+  epigraph_scale: 0.5          # epigraph: SLSQP's variables u = (p - p0)/(scale x bound width) (docs/objective.md)
   tolerance_N: 1.0e-8          # Newton residual of the optimiser's solves: L's round-off (~4e-3 x residual/N,
                                # relative) must stay far below ftol; one more Newton iteration than 1e-3 N
 
@@ -174,8 +177,8 @@ optimizer:
 pareto:
   points: 9                    # lambda values, geometric between the two factors (default lambda at the middle)
   lambda_factors: [3.0, 0.3333333333333333]  # first and last lambda / the objective's lambda (decreasing: the force rises)
-  gtol: 5.0e-3                 # L-BFGS-B's projected-gradient tolerance of every point (null: optimizer.gtol);
-                               # 5x the optimiser's: 9 points in about 3 optimisations (docs/objective.md)
+  gtol: 5.0e-3                 # L-BFGS-B's projected-gradient tolerance of the points beside lambda0's (null: optimizer.gtol)
+  epigraph_rtol: 1.0e-3        # epigraph: those points also end when L fell by less than this (relative) in 2 iterations
   penalty_rho: 20.0            # augmented Lagrangian of the epsilon-constraint forms: penalty parameter
   outer_iterations: 6          # ... at most this many multiplier updates
   constraint_tolerance: 1.0e-3 # ... until the relative violation is below this and the multiplier settled

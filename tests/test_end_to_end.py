@@ -111,6 +111,7 @@ def test_timing_table_reads_the_optimisation_wall_time(run):
     a, f = attrs(run["opt"], "optimization"), attrs(run["fd"], "optimization")
     assert attrs(run["opt"], "/")["wall_s"] == pytest.approx(ROOT_WALL_FACTOR * a["wall_s"])
     assert a["gradient"] == "adjoint" and f["gradient"] == "fd" and f["fd_solve"] == "fresh"
+    assert a["cobb"] == "epigraph" and f["cobb"] == "fixed_ends"  # optimizer.cobb: auto
     expect = {"steps": a["steps"], "time_min": a["wall_s"] / 60, "time_per_step_min": a["wall_s"] / 60 / a["steps"],
               "fd_steps": f["steps"], "fd_time_min": f["wall_s"] / 60,
               "fd_time_per_step_min": f["wall_s"] / 60 / f["steps"], "speedup_total": f["wall_s"] / a["wall_s"],
@@ -139,8 +140,10 @@ def test_final_metrics_are_the_history_last_row(run, which):
     assert last["gradient_norm"] == pytest.approx(np.linalg.norm(gradient), rel=1e-14)
     assert last["evaluations"] == o["evaluations"] and 0 < last["seconds"] <= o["wall_s"]
     assert np.all(np.diff(h[:, 4]) > 0) and np.all(np.diff(h[:, 5]) >= 1)  # seconds, evaluations grow
-    # L-BFGS-B accepts a step only if it lowers L (sufficient decrease)
-    assert np.all(np.diff(h[:, 0]) < 0), h[:, 0]
+    if o["cobb"] == "fixed_ends":  # L-BFGS-B accepts a step only if it lowers L (sufficient decrease)
+        assert np.all(np.diff(h[:, 0]) < 0), h[:, 0]
+    else:  # SLSQP's iterates need not lower L (a merit function); the result is the least L
+        assert o["cobb"] == "epigraph" and which == "opt" and h[-1, 0] == h[:, 0].min()
     assert np.array_equal(design, state_design)
     assert np.all(bounds[:, 0] <= design) and np.all(design <= bounds[:, 1]), (design, bounds)
 
@@ -387,7 +390,8 @@ def test_six_heights_through_optimize(coarse_pipeline_cli, tmp_path):
     brace("-q", "init-brace", src / "mesh.h5", "-o", tmp_path / "brace.h5", "--set", "design.n_heights=6",
           "--set", "brace.eccentricity_bounds_m=[-0.0005,0.03]")
     brace("-q", "simulate", tmp_path / "brace.h5", "-o", tmp_path / "sim.h5", "--gradient")
-    brace("-q", "optimize", tmp_path / "sim.h5", "-o", tmp_path / "opt.h5", "--set", "optimizer.max_iterations=3")
+    brace("-q", "optimize", tmp_path / "sim.h5", "-o", tmp_path / "opt.h5", "--set", "optimizer.max_iterations=3",
+          "--set", "optimizer.cobb=fixed_ends")
     with h5py.File(tmp_path / "sim.h5") as f:
         g0 = f["state/gradient"][()]
     with h5py.File(tmp_path / "opt.h5") as f:

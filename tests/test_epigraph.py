@@ -8,7 +8,7 @@ import pytest
 from brace_cli.anatomy.cobb import _tilt_and_grad
 from brace_cli.design.epigraph import EpigraphProblem, competing_pairs, tilts_and_gradients
 from brace_cli.design.objective import ReducedObjective
-from brace_cli.design.optimization import REASONS, DesignProblem, optimize
+from brace_cli.design.optimization import REASONS, DesignProblem, cobb_form, optimize
 from brace_cli.errors import InputError
 from brace_cli.io.config import pipeline_defaults
 from brace_cli.stages.engine import model_of
@@ -109,7 +109,7 @@ def test_epigraph_reaches_the_lbfgsb_optimum_where_L_is_smooth(coarse_rf):
     rf = coarse_rf
     b = rf.model.brace
     opt = dict(pipeline_defaults()["optimizer"])
-    base = optimize(rf, b["design_initial"], b["design_bounds"], "adjoint", opt)
+    base = optimize(rf, b["design_initial"], b["design_bounds"], "adjoint", dict(opt, cobb="fixed_ends"))
     rf.equilibrium.start_from(rf.model.rest_state(), None)
     epi = optimize(rf, b["design_initial"], b["design_bounds"], "adjoint", dict(opt, cobb="epigraph"))
     assert base["reason"] == "gradient" and epi["reason"] in REASONS
@@ -118,8 +118,39 @@ def test_epigraph_reaches_the_lbfgsb_optimum_where_L_is_smooth(coarse_rf):
     mb, me = base["last"][2], epi["last"][2]
     assert abs(me["cobb_deg"] - mb["cobb_deg"]) < 0.05
     assert abs(me["total_force_N"] - mb["total_force_N"]) < 0.01 * mb["total_force_N"]
-    assert Le == pytest.approx(np.min(epi["history"][:, 0]), rel=1e-12)
-    assert epi["hess_inv"] is None and np.all(np.isnan(epi["history"][:, 6]))
+    h = epi["history"]
+    assert Le == pytest.approx(np.min(h[:, 0]), rel=1e-12) and h[-1, 0] == Le  # the last row is the result
+    assert len(h) == epi["steps"] + 1 and h[-1, 5] == epi["evaluations"]
+    assert h[-1, 3] == pytest.approx(np.linalg.norm(epi["last"][4]), rel=1e-14)
+    assert epi["hess_inv"] is None and np.all(np.isfinite(h)) and h[-1, 6] < 0.1 * h[0, 6]
+    assert epi["steps"] <= base["steps"] + 5, (epi["steps"], base["steps"])  # about L-BFGS-B's steps
+
+
+def test_auto_is_the_epigraph_with_the_adjoint_and_lbfgsb_with_fd():
+    assert pipeline_defaults()["optimizer"]["cobb"] == "auto"
+    assert cobb_form({"cobb": "auto"}, "adjoint") == "epigraph" and cobb_form({"cobb": "auto"}, "fd") == "fixed_ends"
+    assert cobb_form({"cobb": "epigraph"}, "fd") == "epigraph" and cobb_form({}, "adjoint") == "epigraph"
+
+
+def test_stall_criterion_and_evaluation_cap_end_the_run(coarse_rf):
+    """`epigraph_rtol` ends a run once L fell by less than rtol in each of 2 iterations (reason
+    ftol, converged), `max_evaluations` once that many designs were evaluated; the history
+    stays one row per step with the result last."""
+    rf = coarse_rf
+    b = rf.model.brace
+    opt = dict(pipeline_defaults()["optimizer"], cobb="epigraph")
+    full = optimize(rf, b["design_initial"], b["design_bounds"], "adjoint", opt)
+    for extra, reason in (({"epigraph_rtol": 1e-3}, "ftol"), ({"max_evaluations": 4}, "max_evaluations")):
+        rf.equilibrium.start_from(rf.model.rest_state(), None)
+        r = optimize(rf, b["design_initial"], b["design_bounds"], "adjoint", dict(opt, **extra))
+        h = r["history"]
+        assert r["reason"] == reason and r["converged"] == (reason == "ftol")
+        assert r["steps"] < full["steps"] and len(h) == r["steps"] + 1 and h[-1, 0] == r["last"][3]
+        if reason == "ftol":  # the last two steps each lowered L by less than 1e-3 (relative)
+            assert np.all(-np.diff(h[-3:, 0]) < 1e-3 * np.abs(h[-2:, 0]) + 1e-15)
+            assert r["last"][3] <= full["last"][3] + 2e-3 * abs(full["last"][3])
+        else:
+            assert r["evaluations"] <= 5
 
 
 def test_epigraph_refuses_a_cobb_term_that_decreases(coarse_rf):

@@ -14,7 +14,10 @@ from test_pipeline import schema_problems
 import brace_cli as bc
 import brace_cli.design.pareto as dp
 from brace_cli.cli import main
-from brace_cli.design.pareto import lambda_grid
+from brace_cli.design.objective import Objective, ReducedObjective
+from brace_cli.design.pareto import lambda_front, lambda_grid, neighbour_pass
+from brace_cli.io.config import pipeline_defaults
+from brace_cli.stages.engine import model_of
 
 
 def test_lambda_grid_holds_the_default_lambda():
@@ -136,8 +139,9 @@ def test_inspect_summarises_the_front(front):
 
 def test_continuation_runs_outward_from_lambda0(coarse_pipeline_cli, monkeypatch):
     """5 points: λ0 (the middle) first, then toward 3λ0, then again from λ0's optimum toward
-    λ0/3; the second leg's first solve starts from λ0's design and equilibrium, not from the
-    first leg's last point."""
+    λ0/3 (then the neighbour pass, if a point's neighbour beats it); the second leg's first
+    solve starts from λ0's design and equilibrium (or the predictor's move from it), not from
+    the first leg's last point."""
     seen, solve = [], dp.optimize
 
     def watched(rf, p, bounds, method, options):
@@ -146,8 +150,33 @@ def test_continuation_runs_outward_from_lambda0(coarse_pipeline_cli, monkeypatch
     monkeypatch.setattr(dp, "optimize", watched)
     st = bc.pareto(coarse_pipeline_cli / "sim.h5", points=5, overrides=["optimizer.max_iterations=3"])
     lam = st.pareto["lambda"]
-    assert [s[0] for s in seen] == [lam[2], lam[1], lam[0], lam[3], lam[4]]
+    assert [s[0] for s in seen[:5]] == [lam[2], lam[1], lam[0], lam[3], lam[4]]
+    assert all(s[0] != lam[2] for s in seen[5:])  # the neighbour pass never re-optimises λ0's point
     d = st.pareto["designs"]
     p3 = seen[3][1]  # the second leg's start: λ0's optimum, or the predictor's move from it
     assert np.linalg.norm(p3 - d[2]) < np.linalg.norm(p3 - d[0])
     assert not np.allclose(d[2], d[0])
+
+
+def test_neighbour_pass_replaces_a_point_its_neighbour_beats(coarse_s1):
+    """A point whose L_λ is above its neighbour's optimum evaluated at its λ (here: its recorded
+    L raised by hand, as a worse local optimum would have it) is optimised again from that
+    neighbour and replaced; points already at least as good as their neighbours stay."""
+    model = model_of(coarse_s1 / "brace.h5")
+    rf = ReducedObjective(model)
+    b = model.brace
+    lam0 = rf.objective.lam
+    lams = lambda_grid(lam0, [2.0, 0.5], 3)
+    opt = dict(pipeline_defaults()["optimizer"], epigraph_rtol=1e-3)
+    rows = lambda_front(rf, b["design_initial"], b["design_bounds"], lams, opt, start=1)
+    assert np.all(np.diff([r["metrics"]["total_force_N"] for r in rows]) > 0)
+    assert neighbour_pass(rf, b["design_bounds"], lams, rows, opt, skip=1) == 0  # nothing to improve
+    true_L, steps = rows[0]["objective"], rows[0]["steps"]
+    rows[0]["objective"] = true_L + 0.05  # a worse optimum than its neighbour's design gives at λ[0]
+    rf.objective = Objective(model, lam=lams[0])
+    rf.equilibrium.start_from(rows[1]["state"], rows[1]["design"])
+    L_nb = rf(rows[1]["design"])
+    assert L_nb < rows[0]["objective"]
+    assert neighbour_pass(rf, b["design_bounds"], lams, rows, opt, skip=1) == 1
+    assert rows[0]["objective"] <= L_nb and abs(rows[0]["objective"] - true_L) <= 2e-3 * true_L
+    assert rows[0]["steps"] > steps and rows[0]["lam"] == lams[0]

@@ -85,7 +85,8 @@ def test_optimize_writes_history_and_lowers_objective(work):
     """Three L-BFGS-B iterations on the 7.7k-tet S1: the cap is honoured, every accepted step
     lowers L (the line search's sufficient decrease), the final metrics are the last row, and the
     design is inside its bounds."""
-    brace("-q", "optimize", work / "sim.h5", "-o", work / "opt.h5", "--set", "optimizer.max_iterations=3")
+    brace("-q", "optimize", work / "sim.h5", "-o", work / "opt.h5", "--set", "optimizer.max_iterations=3",
+          "--set", "optimizer.cobb=fixed_ends")
     with h5py.File(work / "opt.h5") as f:
         h = f["optimization/history"][()]
         assert f["optimization"].attrs["gradient"] == "adjoint"

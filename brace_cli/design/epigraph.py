@@ -31,7 +31,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from brace_cli.anatomy.cobb import frontal_tilt
-from brace_cli.design.optimization import DesignProblem, TooManyRejected
+from brace_cli.design.problem import DesignProblem, TooManyRejected
 from brace_cli.errors import ConvergenceError, InputError
 from brace_cli.mechanics.newton import CholmodNotPositiveDefiniteError
 from brace_cli.mechanics.sensitivity import state_sensitivity
@@ -157,9 +157,14 @@ class EpigraphProblem(DesignProblem):
 def optimize_epigraph(rf, p0, bounds, method="adjoint", options=None, fd_eps=1e-4, fd_scheme="forward",
                       fd_solve="fresh", on_step=None):
     """`optimization.optimize` in the epigraph form (module doc): the same arguments and result
-    dict (`hess_inv` None; the history's projected_gradient NaN: SLSQP's criterion is its own).
+    dict (`hess_inv` None; the history's projected_gradient is L-BFGS-B's measure of L with the
+    largest pair held, in these scaled variables: it does not vanish at a kink, and SLSQP's
+    criterion is its own).
     The result is the iterate of least L (SLSQP's last one need not be: its line search is on a
-    merit function that also weighs the constraints' violation)."""
+    merit function that also weighs the constraints' violation); when that is an earlier one, the
+    history's last row is the result's, in place of the last iterate's. `steps`: the iterations
+    that moved the design (one history row each; SLSQP's last iteration may not). Caps:
+    `max_iterations` SLSQP iterations over all rounds, `max_evaluations` designs."""
     opt = options
     prob = EpigraphProblem(rf, method, fd_eps, fd_scheme, fd_solve, predict=opt.get("predict", True))
     for t in prob.cobb_terms:  # the epigraph form needs ℓ_c nondecreasing: checked on a grid
@@ -169,12 +174,15 @@ def optimize_epigraph(rf, p0, bounds, method="adjoint", options=None, fd_eps=1e-
                              f"epigraph needs objective terms nondecreasing in the Cobb angle ('{t.name}' is not)")
     margin, rounds = float(opt.get("epigraph_margin", 0.5)), int(opt.get("epigraph_rounds", 3))
     p0, bounds = np.asarray(p0, float), np.asarray(bounds, float)
-    scale = 0.1 * (bounds[:, 1] - bounds[:, 0])
+    scale = float(opt.get("epigraph_scale", 0.5)) * (bounds[:, 1] - bounds[:, 0])
     nv, P = len(prob.q_sup), len(p0)
     history, t0 = [], time.perf_counter()
     to_p = lambda z: p0 + scale * np.asarray(z[:P], float)  # noqa: E731
+    ulo, uhi = (bounds[:, 0] - p0) / scale, (bounds[:, 1] - p0) / scale
 
     best = {"L": np.inf, "z": np.zeros(P + 1)}
+    stalled = {"yes": False, "cap": False}
+    max_evaluations = int(opt["max_evaluations"])
 
     def consider(z):
         prob.evaluate(to_p(z))
@@ -182,14 +190,31 @@ def optimize_epigraph(rf, p0, bounds, method="adjoint", options=None, fd_eps=1e-
         if L < best["L"]:  # SLSQP's iterates need not lower L (its merit function weighs violation)
             best["L"], best["z"] = L, np.array(z, float)
 
-    def record(z):
-        consider(z)
+    rtol = float(opt.get("epigraph_rtol") or 0.0)
+
+    def row_of(z):
         _, _, m, L, g = prob.last
-        row = (L, m["cobb_deg"], m["total_force_N"], float(np.linalg.norm(g * scale)), time.perf_counter() - t0,
-               prob.evaluations, np.nan)
-        history.append(row)
-        if on_step:
-            on_step(len(history) - 1, row)
+        u = np.asarray(z[:P], float)  # L-BFGS-B's criterion of L with the largest pair held (at a kink it stays > 0)
+        pg = float(np.max(np.abs(np.clip(u - g * scale, ulo, uhi) - u)))
+        return (L, m["cobb_deg"], m["total_force_N"], float(np.linalg.norm(g)), time.perf_counter() - t0,
+                prob.evaluations, pg)
+
+    def record(z, final=False):
+        consider(z)
+        L = prob.last[3]
+        if rtol > 0 and len(history) >= 2 and not final:  # stalled: L fell by < rtol in each of 2 iterations
+            Ls = [history[-2][0], history[-1][0], L]
+            if all(a - b < rtol * abs(b) for a, b in zip(Ls[:-1], Ls[1:])):
+                stalled["yes"] = True
+        if not history or prob.evaluations > history[-1][5]:  # a row per iteration that moved the design
+            row = row_of(z)
+            history.append(row)
+            if on_step:
+                on_step(len(history) - 1, row)
+        if prob.evaluations >= max_evaluations and not final:
+            stalled["cap"] = True
+        if (stalled["yes"] or stalled["cap"]) and not final:
+            raise StopIteration
 
     def f(z):
         y, J = prob.evaluate(to_p(z))
@@ -214,7 +239,7 @@ def optimize_epigraph(rf, p0, bounds, method="adjoint", options=None, fd_eps=1e-
     record(np.zeros(P + 1))
     ub = [tuple(b) for b in (bounds - p0[:, None]) / scale[:, None]] + [(0.0, None)]
     z = np.zeros(P + 1)
-    steps, budget, reason, message = 0, int(opt.get("epigraph_max_iterations", 80)), "max_iterations", ""
+    steps, budget, reason, message = 0, int(opt["max_iterations"]), "max_iterations", ""
     try:
         for rnd in range(rounds):
             y, _ = prob.evaluate(to_p(z))
@@ -231,12 +256,15 @@ def optimize_epigraph(rf, p0, bounds, method="adjoint", options=None, fd_eps=1e-
             steps += int(res.nit)
             consider(res.x)
             z = best["z"].copy()
-            message = str(res.message)
-            reason = {0: "kkt", 9: "max_iterations"}.get(int(res.status), "line_search")
+            message = str(res.message) if not stalled["yes"] else \
+                f"L fell by less than {rtol:g} (relative) in each of 2 iterations"
+            reason = {0: "kkt", 9: "max_iterations", 99: "max_evaluations" if stalled["cap"] else "ftol"}.get(
+                int(res.status), "line_search")
             # the largest pair at the optimum among A? (else A grows and SLSQP goes on)
             prob.evaluate(to_p(z))
             i_e, j_e = rf.end_vertebrae(prob.last[1])
-            if any(int(a) == i_e and int(b) == j_e for a, b in zip(pairs[0], pairs[1])) or steps >= budget:
+            if any(int(a) == i_e and int(b) == j_e for a, b in zip(pairs[0], pairs[1])) or steps >= budget \
+                    or stalled["yes"] or stalled["cap"]:
                 break
             log.info("epigraph: the largest Cobb pair %s at the optimum is new: round %d with it", (i_e, j_e), rnd + 2)
     except TooManyRejected as exc:
@@ -245,8 +273,10 @@ def optimize_epigraph(rf, p0, bounds, method="adjoint", options=None, fd_eps=1e-
         log.warning("%s", message)
     p = np.clip(to_p(best["z"]), bounds[:, 0], bounds[:, 1])  # the iterate of least L
     prob.evaluate(p)
+    if history[-1][0] != prob.last[3]:  # the history's last row is the result
+        history[-1] = row_of(best["z"])
     return {"p": p, "history": np.array(history), "message": message, "reason": reason,
-            "converged": reason == "kkt", "steps": steps, "evaluations": prob.evaluations,
+            "converged": reason in ("kkt", "ftol"), "steps": len(history) - 1, "evaluations": prob.evaluations,
             "wall_s": time.perf_counter() - t0, "last": prob.last, "solves": rf.equilibrium.solves,
             "rejected": prob.rejected, "fd_retries": prob.fd_retries, "fd_flipped": prob.fd_flipped,
             "scale": scale, "hess_inv": None}

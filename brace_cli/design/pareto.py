@@ -13,6 +13,7 @@
 Every point is a row dict: kind (`lambda`, `force_max`, `cobb_max`), lam, bound, design, the
 optimum's metrics (cobb_deg, total_force_N, ...), objective, steps, seconds, converged.
 """
+import logging
 import math
 import time
 
@@ -22,6 +23,8 @@ from brace_cli.design.objective import Objective
 from brace_cli.design.objective_terms import Term, augmented_lagrangian, linear
 from brace_cli.design.optimization import optimize
 from brace_cli.errors import ConvergenceError
+
+log = logging.getLogger("brace.pareto")
 
 #: the terms the paper's L has; the ε-constraint problems switch them off as their objective says
 NO_CONTACT = {"contact": {"weight": 0.0}}
@@ -35,29 +38,92 @@ def _row(kind, lam, bound, res, t0, outer=1):
             "seconds": time.perf_counter() - t0, "converged": bool(res["converged"])}
 
 
-def lambda_front(rf, p0, bounds, lambdas, options, on_point=None, start=0):
+def lambda_front(rf, p0, bounds, lambdas, options, on_point=None, start=0, start_options=None):
     """Rows of the front at each λ of `lambdas` (returned in that order), by continuation from
-    λ[start] (optimised from p0 and rf's state) outward: toward the first λ, then again from
-    λ[start]'s optimum toward the last. Each optimisation is warm-started from its neighbour's
-    design and equilibrium, moved by the quasi-Newton predictor of `predicted_design` when that
-    lowers the new L."""
+    λ[start] (optimised from p0 and rf's state with `start_options`, default `options`) outward:
+    toward the first λ, then again from λ[start]'s optimum toward the last. Each optimisation is
+    warm-started from its neighbour's design and equilibrium, moved by the quasi-Newton predictor
+    of `predicted_design` (L-BFGS-B) or the secant predictor of `secant_design` (the epigraph
+    form, which has no inverse Hessian to give) when that lowers the new L. Then
+    `neighbour_pass`."""
     rows, p, res, res_start = {}, np.asarray(p0, float), None, None
     for leg in ([start, *range(start - 1, -1, -1)], range(start + 1, len(lambdas))):
         if start in rows:  # the second leg starts again from λ[start]'s optimum
             p, res = rows[start]["design"], res_start
             rf.equilibrium.start_from(rows[start]["state"], p)
+        # this leg's optima in the order of λ (the second leg's begins with λ[start − 1], λ[start])
+        chain = [j for j in (start - 1, start) if j in rows]
         for k in leg:
             t0 = time.perf_counter()
             rf.objective = Objective(rf.model, lam=lambdas[k])
             if res is not None and res["hess_inv"] is not None:
                 p = predicted_design(rf, p, bounds, res["scale"], res["hess_inv"])
-            res = optimize(rf, p, bounds, "adjoint", options)
+            elif len(chain) >= 2:  # the secant predictor: log λ is equally spaced
+                p = secant_design(rf, rows[chain[-1]], rows[chain[-2]], bounds)
+            res = optimize(rf, p, bounds, "adjoint", start_options if (k == start and start_options) else options)
             res_start = res if k == start else res_start
             rows[k] = _row("lambda", float(lambdas[k]), math.nan, res, t0)
+            chain.append(k)
             p = rows[k]["design"]
             if on_point:
                 on_point(rows[k])
-    return [rows[k] for k in range(len(lambdas))]
+    out = [rows[k] for k in range(len(lambdas))]
+    neighbour_pass(rf, bounds, lambdas, out, options, skip=start)
+    return out
+
+
+def neighbour_pass(rf, bounds, lambdas, rows, options, skip=None, rtol=1e-3):
+    """Where a neighbour's optimum is better at a point's own λ than the point (L_λ has local
+    optima where Cobb angles compete: continuation from the other side can reach a lower one),
+    the point is optimised again from that neighbour and replaced if that lowers its L (by more
+    than `rtol`, relative: a point ends within its tolerance of its optimum). L_λ at a
+    neighbour's design costs one evaluation at its stored equilibrium (no Newton iteration).
+    The rows are changed in place (`seconds` and `steps` add up); returns how many changed."""
+    changed = 0
+    for k in range(len(rows)):
+        if k == skip:
+            continue
+        rf.objective = Objective(rf.model, lam=lambdas[k])
+        cand = []
+        for nb in (k - 1, k + 1):
+            if 0 <= nb < len(rows):
+                rf.equilibrium.start_from(rows[nb]["state"], rows[nb]["design"])
+                try:
+                    cand.append((rf(rows[nb]["design"]), nb))
+                except ConvergenceError:
+                    continue
+        if not cand or min(cand)[0] >= rows[k]["objective"] - rtol * abs(rows[k]["objective"]):
+            continue
+        L_nb, nb = min(cand)
+        log.info("pareto: λ = %.4g: its neighbour's optimum has L %.6g < %.6g: optimised again from it",
+                 lambdas[k], L_nb, rows[k]["objective"])
+        t0 = time.perf_counter()
+        rf.equilibrium.start_from(rows[nb]["state"], rows[nb]["design"])
+        res = optimize(rf, rows[nb]["design"], bounds, "adjoint", options)
+        new = _row("lambda", float(lambdas[k]), math.nan, res, t0)
+        if new["objective"] < rows[k]["objective"]:
+            new["seconds"] += rows[k]["seconds"]
+            new["steps"] += rows[k]["steps"]
+            rows[k] = new
+            changed += 1
+    return changed
+
+
+def secant_design(rf, last, before, bounds):
+    """The start for the next λ from the last two optima of the leg: 2 p_last − p_before (λ is
+    geometric, log λ equally spaced), projected onto the box; p_last if that does not lower L_λ
+    or has no equilibrium (the equilibrium is then p_last's)."""
+    p, q = last["design"], np.clip(2 * last["design"] - before["design"], bounds[:, 0], bounds[:, 1])
+    rf.equilibrium.start_from(last["state"], p)
+    try:
+        L = rf(p)  # at p_last's own equilibrium: no Newton iteration
+        snap = rf.equilibrium.snapshot()
+        if rf(q) < L:
+            return q
+        rf.equilibrium.restore(snap)
+    except ConvergenceError:
+        rf.equilibrium.start_from(last["state"], p)
+    return p
 
 
 def predicted_design(rf, p, bounds, scale, hess_inv):

@@ -223,8 +223,10 @@ LIMITS = {
     "optimizer.tolerance_N": (0.0, 1e3, True, False, "N"),
     "optimizer.epigraph_margin": (0.0, 1.0, True, False, ""),
     "optimizer.epigraph_ftol": (0.0, None, True, False, ""),
+    "optimizer.epigraph_rtol": (0.0, 1.0, False, False, ""),
+    "pareto.epigraph_rtol": (0.0, 1.0, False, False, ""),
     "optimizer.epigraph_rounds": (1, 100, False, False, ""),
-    "optimizer.epigraph_max_iterations": (1, 100000, False, False, ""),
+    "optimizer.epigraph_scale": (0.0, 1e3, True, False, ""),
     "gradient.fd_eps": (0.0, 0.1, True, False, "design units"),
     "pareto.points": (2, 200, False, False, ""),
     "pareto.gtol": (0.0, None, False, False, ""),
@@ -245,7 +247,7 @@ CHOICES = {
     "pads.counter_lower": ("end", *VERTEBRAE),
     "design.interpolation": ("rounded", "linear", "smoothstep", "spline"),
     "gradient.fd_scheme": ("forward", "central"),
-    "optimizer.cobb": ("fixed_ends", "epigraph"),
+    "optimizer.cobb": ("auto", "fixed_ends", "epigraph"),
     "gradient.fd_solve": ("fresh", "warm"),
 }
 # [lower, upper] pairs that must contain the initial design p0 = (1,..,1, 0,..,0)

@@ -13,7 +13,7 @@ from brace_cli.brace.file import check_design
 from brace_cli.brace.geometry import brace_points, design_transform
 from brace_cli.brace.pressure import vertex_pressure
 from brace_cli.design.objective import Objective, ReducedObjective
-from brace_cli.design.optimization import HISTORY_COLUMNS, DesignProblem, optimize
+from brace_cli.design.optimization import HISTORY_COLUMNS, DesignProblem, cobb_form, optimize
 from brace_cli.design.parameters import set_scales
 from brace_cli.design.pareto import constrained, lambda_front, lambda_grid
 from brace_cli.design.scene import Model
@@ -100,8 +100,9 @@ def optimizer_settings(cfg):
 
 
 def optimization(trunk, brace, cfg, method="adjoint", source="stage", on_step=None):
-    """(state record, metrics, optimisation record, timing, model) of the brace design by
-    L-BFGS-B from the initial design; `on_step(k, row)` after each step."""
+    """(state record, metrics, optimisation record, timing, model) of the brace design from the
+    initial design (L-BFGS-B or the epigraph form: `optimizer.cobb`); `on_step(k, row)` after
+    each step."""
     model = build_model(trunk, brace, cfg, None, source)
     if not model.with_brace:
         raise ConfigError(source, "scene.components", "optimize needs a scene with a brace")
@@ -119,7 +120,8 @@ def optimization(trunk, brace, cfg, method="adjoint", source="stage", on_step=No
                      "solves": res["solves"], "wall_s": res["wall_s"], "converged": res["converged"],
                      "message": res["message"], "reason": res["reason"], "rejected": res["rejected"],
                      "newton_iterations_total": eq.newton_iterations,
-                     "fd_solve": g["fd_solve"] if method == "fd" else ""}}
+                     "fd_solve": g["fd_solve"] if method == "fd" else "",
+                     "cobb": cobb_form(cfg["optimizer"], method)}}
     timing = {"optimize_s": res["wall_s"], "equilibrium_s": eq.t_solve}
     return record, metrics, opt, timing, model
 
@@ -196,10 +198,12 @@ def pareto(trunk, brace, cfg, factors, points, constraints=(), source="stage", o
     t0 = time.perf_counter()
     lams = lambda_grid(lam0, factors, points)
     pc = cfg["pareto"]
-    options = dict(cfg["optimizer"], gtol=cfg["optimizer"]["gtol"] if pc["gtol"] is None else pc["gtol"])
+    # the points beside λ0's at the front's tolerances; λ0's is `brace optimize`'s optimum
+    options = dict(cfg["optimizer"], gtol=cfg["optimizer"]["gtol"] if pc["gtol"] is None else pc["gtol"],
+                   epigraph_rtol=pc["epigraph_rtol"])
     default = int(np.argmin(np.abs(np.log(lams / lam0))))
     rows = lambda_front(rf, model.brace["design_initial"], model.brace["design_bounds"], lams, options, on_point,
-                        start=default)
+                        start=default, start_options=cfg["optimizer"])
     for kind, bound in constraints:
         key = "total_force_N" if kind == "force_max" else "cobb_deg"
         near = min(rows[:len(lams)], key=lambda r: abs(r["metrics"][key] - bound))
