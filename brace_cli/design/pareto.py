@@ -38,37 +38,33 @@ def _row(kind, lam, bound, res, t0, outer=1):
             "seconds": time.perf_counter() - t0, "converged": bool(res["converged"])}
 
 
-def lambda_front(rf, p0, bounds, lambdas, options, on_point=None, start=0, start_options=None):
+def lambda_front(rf, p0, bounds, lambdas, options, on_point=None, start=0, start_options=None, passes=3):
     """Rows of the front at each λ of `lambdas` (returned in that order), by continuation from
     λ[start] (optimised from p0 and rf's state with `start_options`, default `options`) outward:
     toward the first λ, then again from λ[start]'s optimum toward the last. Each optimisation is
-    warm-started from its neighbour's design and equilibrium, moved by the quasi-Newton predictor
-    of `predicted_design` (L-BFGS-B) or the secant predictor of `secant_design` (the epigraph
-    form, which has no inverse Hessian to give) when that lowers the new L. Then
-    `neighbour_pass`."""
+    warm-started from its neighbour's design and equilibrium, with L-BFGS-B moved by the
+    quasi-Newton predictor of `predicted_design` when that lowers the new L. Then
+    `neighbour_pass`, until nothing changes (at most `passes` times)."""
     rows, p, res, res_start = {}, np.asarray(p0, float), None, None
     for leg in ([start, *range(start - 1, -1, -1)], range(start + 1, len(lambdas))):
         if start in rows:  # the second leg starts again from λ[start]'s optimum
             p, res = rows[start]["design"], res_start
             rf.equilibrium.start_from(rows[start]["state"], p)
-        # this leg's optima in the order of λ (the second leg's begins with λ[start − 1], λ[start])
-        chain = [j for j in (start - 1, start) if j in rows]
         for k in leg:
             t0 = time.perf_counter()
             rf.objective = Objective(rf.model, lam=lambdas[k])
             if res is not None and res["hess_inv"] is not None:
                 p = predicted_design(rf, p, bounds, res["scale"], res["hess_inv"])
-            elif len(chain) >= 2:  # the secant predictor: log λ is equally spaced
-                p = secant_design(rf, rows[chain[-1]], rows[chain[-2]], bounds)
             res = optimize(rf, p, bounds, "adjoint", start_options if (k == start and start_options) else options)
             res_start = res if k == start else res_start
             rows[k] = _row("lambda", float(lambdas[k]), math.nan, res, t0)
-            chain.append(k)
             p = rows[k]["design"]
             if on_point:
                 on_point(rows[k])
     out = [rows[k] for k in range(len(lambdas))]
-    neighbour_pass(rf, bounds, lambdas, out, options, skip=start)
+    for _ in range(passes):  # a point improved late in a pass can beat the one before it
+        if not neighbour_pass(rf, bounds, lambdas, out, options, skip=start):
+            break
     return out
 
 
@@ -107,23 +103,6 @@ def neighbour_pass(rf, bounds, lambdas, rows, options, skip=None, rtol=1e-3):
             rows[k] = new
             changed += 1
     return changed
-
-
-def secant_design(rf, last, before, bounds):
-    """The start for the next λ from the last two optima of the leg: 2 p_last − p_before (λ is
-    geometric, log λ equally spaced), projected onto the box; p_last if that does not lower L_λ
-    or has no equilibrium (the equilibrium is then p_last's)."""
-    p, q = last["design"], np.clip(2 * last["design"] - before["design"], bounds[:, 0], bounds[:, 1])
-    rf.equilibrium.start_from(last["state"], p)
-    try:
-        L = rf(p)  # at p_last's own equilibrium: no Newton iteration
-        snap = rf.equilibrium.snapshot()
-        if rf(q) < L:
-            return q
-        rf.equilibrium.restore(snap)
-    except ConvergenceError:
-        rf.equilibrium.start_from(last["state"], p)
-    return p
 
 
 def predicted_design(rf, p, bounds, scale, hess_inv):
