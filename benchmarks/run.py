@@ -422,6 +422,7 @@ def optimize_cli(tmp, out, absolute, t_all):
     with h5py.File(tmp / "opt.h5") as f:
         o = f["optimization"].attrs
         absolute["optimize"] = {"steps": int(o["steps"]), "evaluations": int(o["evaluations"]), "cpu_s": opt_cpu,
+                                "cobb": str(o["cobb"]),
                                 "message": str(o["message"]),
                                 "in_process_wall_s": float(o["wall_s"]),
                                 "cobb_deg": float(f["metrics"].attrs["cobb_deg"]),
@@ -492,7 +493,8 @@ def finish(args, out, absolute, t_all):
                                     f"(range {A['adjoint_over_forward_range'][0]:.3f}-"
                                     f"{A['adjoint_over_forward_range'][1]:.3f}; "
                                     f"wall {1e3 * A['adjoint_wall_s']:.1f} / {1e3 * A['forward_warm_wall_s']:.0f})",
-            "optimize_wall_s": f"{A['optimize']['steps']} L-BFGS steps, {A['optimize']['evaluations']} evaluations, "
+            "optimize_wall_s": f"{A['optimize']['steps']} steps ({A['optimize']['cobb']}), "
+                               f"{A['optimize']['evaluations']} evaluations, "
                                f"{A['optimize']['cpu_s']:.1f} s CPU",
             "newton_iter_slope": f"tets {A['newton_iter_slope_tets'][0]}-{A['newton_iter_slope_tets'][1]}; "
                                  f"factorisation alone {A['factor_slope']:.2f}",
