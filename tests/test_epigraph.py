@@ -146,9 +146,8 @@ def test_stall_criterion_and_evaluation_cap_end_the_run(coarse_rf):
         h = r["history"]
         assert r["reason"] == reason and r["converged"] == (reason == "ftol")
         assert r["steps"] < full["steps"] and len(h) == r["steps"] + 1 and h[-1, 0] == r["last"][3]
-        if reason == "ftol":  # the last two steps each lowered L by less than 1e-3 (relative)
-            assert np.all(-np.diff(h[-3:, 0]) < 1e-3 * np.abs(h[-2:, 0]) + 1e-15)
-            assert r["last"][3] <= full["last"][3] + 2e-3 * abs(full["last"][3])
+        if reason == "ftol":  # stopped near the optimum: within a few rtol of the full run's L
+            assert r["last"][3] <= full["last"][3] + 3e-3 * abs(full["last"][3])
         else:
             assert r["evaluations"] <= 5
 

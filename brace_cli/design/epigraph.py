@@ -39,6 +39,10 @@ from brace_cli.mechanics.sensitivity import state_sensitivity
 log = logging.getLogger("brace.optimize")
 
 
+class EvaluationCap(Exception):
+    """`max_evaluations` designs were evaluated: the run ends at the best one."""
+
+
 def tilts_and_gradients(V):
     """Frontal tilts α (n,) of the endplate vectors V (n,3) and dα/dV (n,3):
     α = atan(v_y/v_x), dα/dv = (−v_y, v_x, 0)/(v_x² + v_y²) (anatomy/cobb.py)."""
@@ -71,6 +75,9 @@ class EpigraphProblem(DesignProblem):
         self.q_sup, self.q_inf = np.asarray(m.q_sup), np.asarray(m.q_inf)
         self.Lr_max = -np.inf
         self.pieces = None
+        self.best = None  # (L, p) of the successful evaluation of least L
+        self.max_evaluations = None  # EvaluationCap past this many designs
+
 
     def cobb_part(self, tau):
         """Σ_c ℓ_c(Ψ0 τ) and its τ-derivative."""
@@ -117,6 +124,8 @@ class EpigraphProblem(DesignProblem):
         key = p.tobytes()
         if key in self.cache:
             return self.cache[key]
+        if self.max_evaluations is not None and self.evaluations >= self.max_evaluations:
+            raise EvaluationCap(f"{self.evaluations} designs evaluated")
         self.evaluations += 1
         start = self.eq.state
         try:
@@ -140,7 +149,7 @@ class EpigraphProblem(DesignProblem):
             y, J = self.pieces
             y = y.copy()
             y[0] = self.Lr_max + 1.0
-            self.cache = {}
+            self.cache = {key: (y, J)}  # SLSQP asks f, the constraints and their slopes at one x
             return y, J
         metrics = self.rf.metrics(state)
         nv, (i, j) = len(self.q_sup), ends
@@ -151,6 +160,8 @@ class EpigraphProblem(DesignProblem):
         self.L_max, self.Lr_max = max(self.L_max, L), max(self.Lr_max, y[0])
         self.pieces = (y, J)
         self.cache = {key: (y, J)}
+        if self.best is None or L < self.best[0]:
+            self.best = (L, p.copy())
         return y, J
 
 
@@ -160,9 +171,9 @@ def optimize_epigraph(rf, p0, bounds, method="adjoint", options=None, fd_eps=1e-
     dict (`hess_inv` None; the history's projected_gradient is L-BFGS-B's measure of L with the
     largest pair held, in these scaled variables: it does not vanish at a kink, and SLSQP's
     criterion is its own).
-    The result is the iterate of least L (SLSQP's last one need not be: its line search is on a
-    merit function that also weighs the constraints' violation); when that is an earlier one, the
-    history's last row is the result's, in place of the last iterate's. `steps`: the iterations
+    The result is the evaluated design of least L (SLSQP's last iterate need not be: its line
+    search is on a merit function that also weighs the constraints' violation); when that is not
+    the last row's, the history's last row is the result's, in place of it. `steps`: the iterations
     that moved the design (one history row each; SLSQP's last iteration may not). Caps:
     `max_iterations` SLSQP iterations over all rounds, `max_evaluations` designs."""
     opt = options
@@ -177,43 +188,32 @@ def optimize_epigraph(rf, p0, bounds, method="adjoint", options=None, fd_eps=1e-
     scale = float(opt.get("epigraph_scale", 0.5)) * (bounds[:, 1] - bounds[:, 0])
     nv, P = len(prob.q_sup), len(p0)
     history, t0 = [], time.perf_counter()
-    to_p = lambda z: p0 + scale * np.asarray(z[:P], float)  # noqa: E731
+    to_p = lambda z: np.clip(p0 + scale * np.asarray(z[:P], float), bounds[:, 0], bounds[:, 1])  # noqa: E731
+    to_z = lambda p: (np.asarray(p, float) - p0) / scale  # noqa: E731
     ulo, uhi = (bounds[:, 0] - p0) / scale, (bounds[:, 1] - p0) / scale
-
-    best = {"L": np.inf, "z": np.zeros(P + 1)}
-    stalled = {"yes": False, "cap": False}
-    max_evaluations = int(opt["max_evaluations"])
-
-    def consider(z):
-        prob.evaluate(to_p(z))
-        L = prob.last[3]
-        if L < best["L"]:  # SLSQP's iterates need not lower L (its merit function weighs violation)
-            best["L"], best["z"] = L, np.array(z, float)
-
+    prob.max_evaluations = int(opt["max_evaluations"])
     rtol = float(opt.get("epigraph_rtol") or 0.0)
+    stalled = {"yes": False, "best": []}  # best: the least L so far at each callback
 
-    def row_of(z):
+    def row_of(u):
         _, _, m, L, g = prob.last
-        u = np.asarray(z[:P], float)  # L-BFGS-B's criterion of L with the largest pair held (at a kink it stays > 0)
+        u = np.asarray(u[:P], float)  # L-BFGS-B's criterion of L with the largest pair held (at a kink it stays > 0)
         pg = float(np.max(np.abs(np.clip(u - g * scale, ulo, uhi) - u)))
         return (L, m["cobb_deg"], m["total_force_N"], float(np.linalg.norm(g)), time.perf_counter() - t0,
                 prob.evaluations, pg)
 
-    def record(z, final=False):
-        consider(z)
-        L = prob.last[3]
-        if rtol > 0 and len(history) >= 2 and not final:  # stalled: L fell by < rtol in each of 2 iterations
-            Ls = [history[-2][0], history[-1][0], L]
-            if all(a - b < rtol * abs(b) for a, b in zip(Ls[:-1], Ls[1:])):
-                stalled["yes"] = True
-        if not history or prob.evaluations > history[-1][5]:  # a row per iteration that moved the design
-            row = row_of(z)
-            history.append(row)
+    def record(z):
+        """SLSQP's callback (scipy passes the iteration's first trial point): a history row when
+        the design moved; the stall criterion on the least L so far."""
+        prob.evaluate(to_p(z))
+        if prob.evaluations > history[-1][5]:
+            history.append(row_of(z))
             if on_step:
-                on_step(len(history) - 1, row)
-        if prob.evaluations >= max_evaluations and not final:
-            stalled["cap"] = True
-        if (stalled["yes"] or stalled["cap"]) and not final:
+                on_step(len(history) - 1, history[-1])
+        b = stalled["best"]
+        b.append(prob.best[0])
+        if rtol > 0 and len(b) >= 3 and all(x - y < rtol * abs(y) for x, y in zip(b[-3:-1], b[-2:])):
+            stalled["yes"] = True  # the least L fell by < rtol in each of 2 iterations
             raise StopIteration
 
     def f(z):
@@ -235,18 +235,18 @@ def optimize_epigraph(rf, p0, bounds, method="adjoint", options=None, fd_eps=1e-
         out[:, :P] = -(s[:, None] * (J[1 + i] - J[1 + nv + j])) * scale / prob.psi0
         return out
 
-    y, _ = prob.evaluate(p0)
-    record(np.zeros(P + 1))
     ub = [tuple(b) for b in (bounds - p0[:, None]) / scale[:, None]] + [(0.0, None)]
-    z = np.zeros(P + 1)
     steps, budget, reason, message = 0, int(opt["max_iterations"]), "max_iterations", ""
+    prob.evaluate(p0)  # the initial design: a failure here is the caller's (as with L-BFGS-B)
+    history.append(row_of(np.zeros(P)))
     try:
         for rnd in range(rounds):
-            y, _ = prob.evaluate(to_p(z))
+            z = np.r_[to_z(prob.best[1]), 0.0]
+            y, _ = prob.evaluate(prob.best[1])
             new = competing_pairs(y[1:1 + nv], y[1 + nv:], margin)
-            if pairs is not None:  # A grows: the old pairs and the new ones (each once, the old sign)
-                old = set(zip(pairs[0].tolist(), pairs[1].tolist()))
-                keep = [k for k in range(len(new[0])) if (int(new[0][k]), int(new[1][k])) not in old]
+            if pairs is not None:  # A grows: the old pairs and the new ones, a pair with each sign once
+                old = set(zip(pairs[0].tolist(), pairs[1].tolist(), pairs[2].tolist()))
+                keep = [k for k in range(len(new[0])) if (int(new[0][k]), int(new[1][k]), float(new[2][k])) not in old]
                 new = tuple(np.concatenate([a, b[keep]]) for a, b in zip(pairs, new))
             pairs = new
             z[P] = max(float(np.max(-cons(np.r_[z[:P], 0.0]))), 0.0)  # τ = the largest pair's Ψ/Ψ0
@@ -254,27 +254,28 @@ def optimize_epigraph(rf, p0, bounds, method="adjoint", options=None, fd_eps=1e-
                            constraints=[{"type": "ineq", "fun": cons, "jac": cons_jac}], callback=record,
                            options={"maxiter": max(budget - steps, 1), "ftol": float(opt.get("epigraph_ftol", 1e-9))})
             steps += int(res.nit)
-            consider(res.x)
-            z = best["z"].copy()
             message = str(res.message) if not stalled["yes"] else \
                 f"L fell by less than {rtol:g} (relative) in each of 2 iterations"
-            reason = {0: "kkt", 9: "max_iterations", 99: "max_evaluations" if stalled["cap"] else "ftol"}.get(
-                int(res.status), "line_search")
-            # the largest pair at the optimum among A? (else A grows and SLSQP goes on)
-            prob.evaluate(to_p(z))
+            reason = {0: "kkt", 9: "max_iterations", 99: "ftol"}.get(int(res.status), "line_search")
+            # the largest pair at the best design, with its sign there, among A? (else A grows, SLSQP goes on)
+            y, _ = prob.evaluate(prob.best[1])
             i_e, j_e = rf.end_vertebrae(prob.last[1])
-            if any(int(a) == i_e and int(b) == j_e for a, b in zip(pairs[0], pairs[1])) or steps >= budget \
-                    or stalled["yes"] or stalled["cap"]:
+            s_e = 1.0 if y[1 + i_e] >= y[1 + nv + j_e] else -1.0
+            covered = any(int(a) == i_e and int(b) == j_e and float(c) == s_e for a, b, c in zip(*pairs))
+            if covered or steps >= budget or stalled["yes"]:
                 break
             log.info("epigraph: the largest Cobb pair %s at the optimum is new: round %d with it", (i_e, j_e), rnd + 2)
+    except EvaluationCap:
+        reason, message = "max_evaluations", f"{prob.max_evaluations} designs evaluated"
     except TooManyRejected as exc:
         reason = "rejected"
         message = f"stopped: more than {prob.max_rejected} trial designs without an equilibrium (last: {exc})"
         log.warning("%s", message)
-    p = np.clip(to_p(best["z"]), bounds[:, 0], bounds[:, 1])  # the iterate of least L
+    prob.max_evaluations = None  # the result's own evaluation is not a trial
+    p = prob.best[1]  # the evaluated design of least L (successful evaluations only)
     prob.evaluate(p)
     if history[-1][0] != prob.last[3]:  # the history's last row is the result
-        history[-1] = row_of(best["z"])
+        history[-1] = row_of(to_z(p))
     return {"p": p, "history": np.array(history), "message": message, "reason": reason,
             "converged": reason in ("kkt", "ftol"), "steps": len(history) - 1, "evaluations": prob.evaluations,
             "wall_s": time.perf_counter() - t0, "last": prob.last, "solves": rf.equilibrium.solves,

@@ -2,12 +2,13 @@
 
 * `lambda_front`: the minimisers of L_λ = L_Cobb + λ L_contact (+ the other configured terms)
   for a decreasing sequence of λ, by continuation outward from the configuration's λ0: each
-  point's L-BFGS-B (adjoint) starts from its neighbour's design and equilibrium, λ0's from the
-  initial design (so the front holds `brace optimize`'s optimum when both use the same gtol).
+  point's adjoint optimisation (`optimization.optimize`, L-BFGS-B or the epigraph form) starts
+  from its neighbour's design and equilibrium, λ0's from the initial design with the optimiser's
+  own settings (so the front holds `brace optimize`'s optimum); then `neighbour_pass`.
 * `constrained`: the ε-constraint forms, "least Cobb with force ≤ F" (min L_Cobb s.t. F ≤ F_max)
   and "least force with Cobb ≤ target" (min F/F_ref s.t. Ψ ≤ Ψ_max), by an augmented
   Lagrangian (objective_terms.augmented_lagrangian): outer iterations of a warm-started
-  L-BFGS-B with the multiplier update μ ← (μ + ρ c)₊ (and ρ ← 5ρ when the violation fell by
+  optimisation with the multiplier update μ ← (μ + ρ c)₊ (and ρ ← 5ρ when the violation fell by
   less than 4×), until c ≤ `tol` and μ has settled.
 
 Every point is a row dict: kind (`lambda`, `force_max`, `cobb_max`), lam, bound, design, the
@@ -95,7 +96,11 @@ def neighbour_pass(rf, bounds, lambdas, rows, options, skip=None, rtol=1e-3):
                  lambdas[k], L_nb, rows[k]["objective"])
         t0 = time.perf_counter()
         rf.equilibrium.start_from(rows[nb]["state"], rows[nb]["design"])
-        res = optimize(rf, rows[nb]["design"], bounds, "adjoint", options)
+        try:
+            res = optimize(rf, rows[nb]["design"], bounds, "adjoint", options)
+        except ConvergenceError as exc:  # the point keeps its own optimum
+            log.warning("pareto: λ = %.4g: optimising again from its neighbour failed (%s)", lambdas[k], exc)
+            continue
         new = _row("lambda", float(lambdas[k]), math.nan, res, t0)
         if new["objective"] < rows[k]["objective"]:
             new["seconds"] += rows[k]["seconds"]

@@ -90,13 +90,14 @@ GROUP_ATTRS = {
     "subject": {"id": S, "sex": S, "age_years": F, "height_cm": F},
     "brace": {"k_strap_N_per_m": F, "y_bottom_m": F, "y_top_m": F},
     "optimization": {"gradient": S, "steps": I, "evaluations": I, "solves": I, "wall_s": F, "converged": B,
-                     "message": S, "reason": S, "newton_iterations_total": I, "fd_solve": S, "rejected": I},
+                     "message": S, "reason": S, "newton_iterations_total": I, "fd_solve": S, "rejected": I,
+                     "cobb": S},
     "pareto": {"lambda_default": F, "default_index": I, "wall_s": F, "first_s": F},
 }
 GROUP_ATTRS["calibration"] = {"test": S, "measured_cobb_deg": F, "calibrated_cobb_deg": F, "residual_deg": F,
                               "factor": F, "iterations": I, "evaluations": I, "input_sha256": S}
 GROUP_ATTRS["uq"] = {"seed": I, "n_samples": I, "distribution": S, "cobb_nominal_deg": F, "force_nominal_N": F}
-OPTIONAL_ATTRS = {"optimization": {"solves", "newton_iterations_total", "fd_solve", "reason", "rejected"}}
+OPTIONAL_ATTRS = {"optimization": {"solves", "newton_iterations_total", "fd_solve", "reason", "rejected", "cobb"}}
 
 
 def _shape_text(shape, dims):

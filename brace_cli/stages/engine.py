@@ -136,7 +136,7 @@ def fresh(model):
 
 
 def reference_design(model, cfg, steps):
-    """The optimum of a short adjoint optimisation (`steps` L-BFGS steps)."""
+    """The optimum of a short adjoint optimisation (at most `steps` optimiser steps)."""
     rf = ReducedObjective(fresh(model), optimizer_settings(cfg))
     g = cfg["gradient"]
     res = optimize(rf, model.brace["design_initial"], model.brace["design_bounds"], "adjoint",
