@@ -78,7 +78,6 @@ class EpigraphProblem(DesignProblem):
         self.best = None  # (L, p) of the successful evaluation of least L
         self.max_evaluations = None  # EvaluationCap past this many designs
 
-
     def cobb_part(self, tau):
         """Σ_c ℓ_c(Ψ0 τ) and its τ-derivative."""
         v = d = 0.0
@@ -102,14 +101,7 @@ class EpigraphProblem(DesignProblem):
         except CholmodNotPositiveDefiniteError as exc:
             raise ConvergenceError(f"sensitivity: exact Hessian not positive definite at the equilibrium ({exc})") \
                 from None
-        m = self.rf.measures(ev, ends, self.rest_measures)
-        gLy, dLdp = np.zeros_like(ev.gy), np.zeros(sysm.n_parameters)
-        slopes = {}
-        for t in self.rest_terms:
-            slopes[t.measure] = slopes.get(t.measure, 0.0) + t.fn(m[t.measure])[1]
-        for name, slope in slopes.items():
-            self.rf._add_gradient(ev, ends, name, slope, gLy, dLdp)
-        Lr = sum(t.fn(m[t.measure])[0] for t in self.rest_terms)
+        Lr, gLy, dLdp = self.rf.partials(ev, ends, self.rest_terms)
         g_rest = dLdp + sysm.to_dofs(gLy, ev.frame) @ S
         q = np.concatenate([self.q_sup, self.q_inf])
         a, G = tilts_and_gradients(ev.Y[q])

@@ -72,13 +72,6 @@ class Objective:
         """L at the measures m (name -> value, internal units) of an evaluation."""
         return sum(t.fn(m[t.measure])[0] for t in self.terms)
 
-    def slopes(self, m):
-        """∂L/∂m per measure."""
-        out = {}
-        for t in self.terms:
-            out[t.measure] = out.get(t.measure, 0.0) + t.fn(m[t.measure])[1]
-        return out
-
 
 class ReducedObjective:
     """L(p) = L(x(p), p), x(p) the equilibrium at design p, and dL/dp by the adjoint.
@@ -180,17 +173,26 @@ class ReducedObjective:
             gLy += sum_rows(idx, slope * g, len(gLy))
         dLdp += slope * dp
 
+    def partials(self, ev, ends, terms=None):
+        """(L, ∂L/∂y (nq,3), ∂L/∂p at fixed DoFs) of the objective's `terms` (default all) at
+        evaluation `ev` with the end vertebrae `ends`."""
+        terms = self.objective.terms if terms is None else terms
+        m = self.measures(ev, ends, tuple(dict.fromkeys(t.measure for t in terms)))
+        gLy = np.zeros_like(ev.gy)  # each measure through its quantities
+        dLdp = np.zeros(self.model.system.n_parameters)
+        slopes = {}
+        for t in terms:
+            slopes[t.measure] = slopes.get(t.measure, 0.0) + t.fn(m[t.measure])[1]
+        for name, slope in slopes.items():
+            self._add_gradient(ev, ends, name, slope, gLy, dLdp)
+        return sum(t.fn(m[t.measure])[0] for t in terms), gLy, dLdp
+
     def gradient(self, state, ends=None):
         """(L, dL/dp) at an equilibrium `state` by the adjoint method."""
         ends = self.end_vertebrae(state) if ends is None else ends
-        sysm, obj = self.model.system, self.objective
+        sysm = self.model.system
         ev = self.equilibrium.evaluation(state)
-        m = self.measures(ev, ends, obj.measures)
-        gLy = np.zeros_like(ev.gy)  # ∂L/∂y: each measure through its quantities
-        dLdp = np.zeros(sysm.n_parameters)  # ∂L/∂p at fixed DoFs
-        for name, slope in obj.slopes(m).items():
-            self._add_gradient(ev, ends, name, slope, gLy, dLdp)
-        L = obj.value(m)
+        L, gLy, dLdp = self.partials(ev, ends)
         if sysm.n_parameters == 0:
             return L, np.zeros(0)
         return L, adjoint_gradient(sysm, ev, gLy, dLdp)
