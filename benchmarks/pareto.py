@@ -4,7 +4,8 @@ per subject, from its sim.h5: one adjoint optimisation at the default λ (`bc.op
 then `bc.pareto` (9 points, timed; written to WORK/<id>/pareto.h5), back to back on the same
 machine. Reports per subject: the time ratio front / one optimisation (wall and CPU time of
 this process; on a shared machine the CPU ratio is the one to read), whether the Cobb angle is
-non-increasing as the force rises along the front (and the largest rise), and where the
+non-increasing as the total force rises along the front and as L's contact measure L_contact
+(= ∫p² dS, what the front trades) rises (each with the largest rise), and where the
 default-λ optimum lies against the front (its L at λ0 against the front's point at λ0, and its
 Cobb angle against the front's piecewise-linear Cobb(force) at its force).
 
@@ -30,8 +31,16 @@ def front_checks(front, opt):
     m = opt.metrics
     k = int(front["attrs"]["default_index"])
     cobb_on_front = float(np.interp(m["total_force_N"], F[order], C[order]))
+    # the front trades Ψ against L's own contact measure, L_contact = ∫p² dS (docs/objective.md):
+    # with the paper's L, L_contact = (L − (Ψ/Ψ0)²)/λ, and Ψ is non-increasing in it at exact optima;
+    # the total force, a different measure, can dip where the pressure concentrates
+    lam = np.asarray(front["lambda"])[lam_rows]
+    Lc = (np.asarray(front["objective"])[lam_rows] - (C / m["cobb_rest_deg"]) ** 2) / lam
+    rises_c = np.diff(C[np.argsort(Lc)])
     # non-increasing to a micro-degree (the optimiser's round-off)
     return {"cobb_non_increasing": bool(np.all(rises <= 1e-6)), "largest_cobb_rise_deg": float(max(rises.max(), 0.0)),
+            "cobb_non_increasing_in_L_contact": bool(np.all(rises_c <= 1e-6)),
+            "largest_cobb_rise_in_L_contact_deg": float(max(rises_c.max(), 0.0)), "front_L_contact": Lc.tolist(),
             "front_force_N": F.tolist(), "front_cobb_deg": C.tolist(),
             "opt_cobb_deg": m["cobb_deg"], "opt_force_N": m["total_force_N"], "opt_L": m["objective"],
             "front_L_at_lambda0": float(front["objective"][k]),
@@ -65,8 +74,9 @@ def main(argv=None):
              "steps": [int(s) for s in pf.pareto["steps"]]} | front_checks(pf.pareto, opt)
         out[sid] = r
         print(f"{sid}: optimize {t_opt:.1f} s, front {t_front:.1f} s ({r['ratio']:.2f}x wall, "
-              f"{r['ratio_cpu']:.2f}x CPU), Cobb non-increasing "
-              f"{r['cobb_non_increasing']} (largest rise {r['largest_cobb_rise_deg']:.3f} deg), L(opt)/L(front at "
+              f"{r['ratio_cpu']:.2f}x CPU), Cobb non-increasing in the force "
+              f"{r['cobb_non_increasing']} (largest rise {r['largest_cobb_rise_deg']:.3f} deg), in L_contact "
+              f"{r['cobb_non_increasing_in_L_contact']} ({r['largest_cobb_rise_in_L_contact_deg']:.3f} deg), L(opt)/L(front at "
               f"lambda0) - 1 = {r['L_relative_difference']:.2e}, Cobb above front {r['cobb_above_front_deg']:.3f} deg",
               flush=True)
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from brace_cli.anatomy.cobb import _tilt_and_grad
-from brace_cli.design.epigraph import EpigraphProblem, competing_pairs, tilts_and_gradients
-from brace_cli.design.objective import ReducedObjective
+from brace_cli.design.epigraph import EpigraphProblem, competing_pairs, damped_bfgs, tilts_and_gradients
+from brace_cli.design.objective import Objective, ReducedObjective
 from brace_cli.design.optimization import REASONS, DesignProblem, cobb_form, optimize
 from brace_cli.errors import InputError
 from brace_cli.io.config import pipeline_defaults
@@ -133,7 +133,7 @@ def test_auto_is_the_epigraph_with_the_adjoint_and_lbfgsb_with_fd():
 
 
 def test_stall_criterion_and_evaluation_cap_end_the_run(coarse_rf):
-    """`epigraph_rtol` ends a run once L fell by less than rtol in each of 2 iterations (reason
+    """`epigraph_rtol` ends a run once L fell by less than rtol in an iteration after the first (reason
     ftol, converged), `max_evaluations` once that many designs were evaluated; the history
     stays one row per step with the result last."""
     rf = coarse_rf
@@ -168,3 +168,60 @@ def test_epigraph_refuses_a_cobb_term_that_decreases(coarse_rf):
     finally:
         obj.terms = saved
     assert isinstance(DesignProblem(rf), DesignProblem)
+
+
+def test_damped_bfgs_secant_condition_and_positive_definiteness():
+    """Powell's damped update: with positive curvature (sᵀy ≥ 0.2 sᵀBs) the new B meets the
+    secant condition B s = y exactly; with negative curvature it stays symmetric positive
+    definite and meets it for the damped r instead; on a quadratic, steps along n conjugate
+    directions (exact line searches) recover its Hessian."""
+    rng = np.random.default_rng(1)
+    n = 5
+    M = rng.normal(size=(n, n))
+    A = M @ M.T + n * np.eye(n)
+    B = np.eye(n)
+    s = rng.normal(size=n)
+    B1 = damped_bfgs(B, s, A @ s)
+    assert np.allclose(B1 @ s, A @ s, rtol=1e-12) and np.allclose(B1, B1.T)
+    B2 = damped_bfgs(B1, s, -A @ s)  # negative curvature: damped
+    assert np.allclose(B2, B2.T) and np.min(np.linalg.eigvalsh(B2)) > 0
+    assert s @ B2 @ s == pytest.approx(0.2 * (s @ B1 @ s), rel=1e-10)  # sᵀr = 0.2 sᵀBs
+    # BFGS with exact line searches on ½ zᵀAz from z0: after n steps B = A
+    z, B = rng.normal(size=n), np.eye(n)
+    for _ in range(n):
+        d = -np.linalg.solve(B, A @ z)
+        step = -(d @ (A @ z)) / (d @ A @ d) * d
+        B = damped_bfgs(B, step, A @ step)
+        z = z + step
+    assert np.allclose(B, A, rtol=1e-8, atol=1e-8)
+
+
+def test_metric_carries_curvature_to_a_nearby_problem(coarse_rf):
+    """The epigraph run's `metric` (its Lagrangian-Hessian estimate) is symmetric positive
+    definite; the identity as `metric` (the box as linear constraints) reaches the run without
+    one's optimum; a nearby λ's optimisation from the first optimum reaches the same L with the
+    metric as without it, in no more evaluations (the Pareto continuation's use)."""
+    rf = coarse_rf
+    b, lam0 = rf.model.brace, rf.objective.lam
+    opt = dict(pipeline_defaults()["optimizer"], cobb="epigraph")
+    rf.equilibrium.start_from(rf.model.rest_state(), None)
+    first = optimize(rf, b["design_initial"], b["design_bounds"], "adjoint", opt)
+    B = first["metric"]
+    assert B.shape == (len(first["p"]) + 1,) * 2 and np.allclose(B, B.T) and np.min(np.linalg.eigvalsh(B)) > 0
+    assert not np.allclose(B, np.eye(len(B)))
+    rf.equilibrium.start_from(rf.model.rest_state(), None)
+    ident = optimize(rf, b["design_initial"], b["design_bounds"], "adjoint", opt, metric=np.eye(len(B)))
+    assert ident["last"][3] == pytest.approx(first["last"][3], rel=1e-6)
+    p1, state1 = first["p"], first["last"][1]
+    out = {}
+    try:
+        rf.objective = Objective(rf.model, lam=1.5 * lam0)
+        for name, metric in (("without", None), ("with", B)):
+            rf.equilibrium.start_from(state1, p1)
+            out[name] = optimize(rf, p1, b["design_bounds"], "adjoint", dict(opt, epigraph_rtol=1e-4), metric=metric)
+    finally:
+        rf.objective = Objective(rf.model, lam=lam0)
+    Lw, Lo = out["with"]["last"][3], out["without"]["last"][3]
+    assert out["with"]["converged"] and abs(Lw - Lo) <= 3e-4 * abs(Lo), (Lw, Lo)
+    assert out["with"]["evaluations"] <= out["without"]["evaluations"], \
+        (out["with"]["evaluations"], out["without"]["evaluations"])

@@ -141,12 +141,12 @@ def test_continuation_runs_outward_from_lambda0(coarse_pipeline_cli, monkeypatch
     """5 points: λ0 (the middle) first, then toward 3λ0, then again from λ0's optimum toward
     λ0/3 (then the neighbour pass, if a point's neighbour beats it); the second leg's first
     solve starts from λ0's design and equilibrium (or the predictor's move from it), not from
-    the first leg's last point."""
+    the first leg's last point; each continuation point starts from its neighbour's curvature."""
     seen, solve = [], dp.optimize
 
-    def watched(rf, p, bounds, method, options):
-        seen.append((rf.objective.lam, np.array(p, float)))
-        return solve(rf, p, bounds, method, options)
+    def watched(rf, p, bounds, method, options, metric=None):
+        seen.append((rf.objective.lam, np.array(p, float), metric))
+        return solve(rf, p, bounds, method, options, metric=metric)
     monkeypatch.setattr(dp, "optimize", watched)
     st = bc.pareto(coarse_pipeline_cli / "sim.h5", points=5, overrides=["optimizer.max_iterations=3"])
     lam = st.pareto["lambda"]
@@ -156,6 +156,8 @@ def test_continuation_runs_outward_from_lambda0(coarse_pipeline_cli, monkeypatch
     p3 = seen[3][1]  # the second leg's start: λ0's optimum, or the predictor's move from it
     assert np.linalg.norm(p3 - d[2]) < np.linalg.norm(p3 - d[0])
     assert not np.allclose(d[2], d[0])
+    # each continuation point starts from its neighbour's curvature, λ0's from SLSQP's identity
+    assert seen[0][2] is None and all(s[2] is not None for s in seen[1:5])
 
 
 def test_neighbour_pass_replaces_a_point_its_neighbour_beats(coarse_s1):

@@ -157,8 +157,21 @@ class EpigraphProblem(DesignProblem):
         return y, J
 
 
+def damped_bfgs(B, s, y):
+    """B updated with the step s and the gradient change y by Powell's damped BFGS formula (the
+    update SLSQP makes, Kraft 1988; Nocedal & Wright Procedure 18.2): y is replaced by
+    r = θy + (1 − θ)Bs, θ the largest in [0, 1] with sᵀr ≥ 0.2 sᵀBs, so B stays positive definite."""
+    Bs = B @ s
+    sBs, sy = float(s @ Bs), float(s @ y)
+    if not sBs > 0:
+        return B
+    theta = 1.0 if sy >= 0.2 * sBs else 0.8 * sBs / (sBs - sy)
+    r = theta * y + (1.0 - theta) * Bs
+    return B - np.outer(Bs, Bs) / sBs + np.outer(r, r) / float(s @ r)
+
+
 def optimize_epigraph(rf, p0, bounds, method="adjoint", options=None, fd_eps=1e-4, fd_scheme="forward",
-                      fd_solve="fresh", on_step=None):
+                      fd_solve="fresh", on_step=None, metric=None):
     """`optimization.optimize` in the epigraph form (module doc): the same arguments and result
     dict (`hess_inv` None; the history's projected_gradient is L-BFGS-B's measure of L with the
     largest pair held, in these scaled variables: it does not vanish at a kink, and SLSQP's
@@ -167,7 +180,15 @@ def optimize_epigraph(rf, p0, bounds, method="adjoint", options=None, fd_eps=1e-
     search is on a merit function that also weighs the constraints' violation); when that is not
     the last row's, the history's last row is the result's, in place of it. `steps`: the iterations
     that moved the design (one history row each; SLSQP's last iteration may not). Caps:
-    `max_iterations` SLSQP iterations over all rounds, `max_evaluations` designs."""
+    `max_iterations` SLSQP iterations over all rounds, `max_evaluations` designs.
+
+    Curvature: SLSQP starts each run from an identity Hessian of the Lagrangian in its variables
+    z = (u, τ). `metric` (a positive definite (P+1, P+1) matrix B in z, e.g. a nearby problem's
+    `result["metric"]`) makes that start B instead: SLSQP then works on w with z = z_start + R⁻¹w,
+    B = RᵀR, the box on u (and τ ≥ 0) as linear constraints on w. The result's `metric` is B (or
+    the identity) updated by the damped BFGS formula with the accepted iterates' steps and
+    Lagrangian-gradient changes (the final multipliers of the pair constraints): an estimate of
+    the Lagrangian Hessian at the optimum in z, for a continuation's next problem."""
     opt = options
     prob = EpigraphProblem(rf, method, fd_eps, fd_scheme, fd_solve, predict=opt.get("predict", True))
     for t in prob.cobb_terms:  # the epigraph form needs ℓ_c nondecreasing: checked on a grid
@@ -194,60 +215,86 @@ def optimize_epigraph(rf, p0, bounds, method="adjoint", options=None, fd_eps=1e-
         return (L, m["cobb_deg"], m["total_force_N"], float(np.linalg.norm(g)), time.perf_counter() - t0,
                 prob.evaluations, pg)
 
-    def record(z):
+    def record(w):
         """SLSQP's callback (scipy passes the iteration's first trial point): a history row when
         the design moved; the stall criterion on the least L so far."""
-        prob.evaluate(to_p(z))
+        z = zof(w)
+        iterates.append((z, *prob.evaluate(to_p(z))))
         if prob.evaluations > history[-1][5]:
             history.append(row_of(z))
             if on_step:
                 on_step(len(history) - 1, history[-1])
         b = stalled["best"]
         b.append(prob.best[0])
-        if rtol > 0 and len(b) >= 3 and all(x - y < rtol * abs(y) for x, y in zip(b[-3:-1], b[-2:])):
-            stalled["yes"] = True  # the least L fell by < rtol in each of 2 iterations
+        if rtol > 0 and len(b) >= 2 and b[-2] - b[-1] < rtol * abs(b[-1]):
+            stalled["yes"] = True  # the least L fell by < rtol in an iteration after the first
             raise StopIteration
 
-    def f(z):
-        y, J = prob.evaluate(to_p(z))
+    def f_z(z, y, J):
         c, dc = prob.cobb_part(z[P])
         return y[0] + c, np.concatenate([J[0] * scale, [dc]])
 
+    def f(w):
+        z = zof(w)
+        v, g = f_z(z, *prob.evaluate(to_p(z)))
+        return v, T.T @ g
+
     pairs = None
 
-    def cons(z):
-        y, _ = prob.evaluate(to_p(z))
+    def cons_z(z, y):
         i, j, s = pairs
         return z[P] - s * (y[1 + i] - y[1 + nv + j]) / prob.psi0
 
-    def cons_jac(z):
-        _, J = prob.evaluate(to_p(z))
+    def jac_z(J):
         i, j, s = pairs
         out = np.ones((len(i), P + 1))
         out[:, :P] = -(s[:, None] * (J[1 + i] - J[1 + nv + j])) * scale / prob.psi0
         return out
 
-    ub = [tuple(b) for b in (bounds - p0[:, None]) / scale[:, None]] + [(0.0, None)]
-    steps, budget, reason, message = 0, int(opt["max_iterations"]), "max_iterations", ""
+    def cons(w):
+        z = zof(w)
+        return cons_z(z, prob.evaluate(to_p(z))[0])
+
+    def cons_jac(w):
+        return jac_z(prob.evaluate(to_p(zof(w)))[1]) @ T
+
+    zlo, zhi = np.r_[ulo, 0.0], np.r_[uhi, np.inf]
+    B0 = np.eye(P + 1) if metric is None else np.array(metric, float)
+    T = np.eye(P + 1) if metric is None else np.linalg.inv(np.linalg.cholesky(B0).T)  # z = z_start + T w
+    frame = {"z0": np.zeros(P + 1)}
+    zof = lambda w: frame["z0"] + T @ np.asarray(w, float)  # noqa: E731
+    if metric is None:  # w = z, SLSQP's own bounds on it
+        box, box_cons = {"bounds": [*map(tuple, np.c_[ulo, uhi]), (0.0, None)]}, []
+    else:  # the box as linear constraints on w: z − zlo ≥ 0, zhi − z ≥ 0 (finite sides)
+        fin = np.isfinite(zhi)
+        box = {}
+        box_cons = [{"type": "ineq", "fun": lambda w: np.r_[zof(w) - zlo, (zhi - zof(w))[fin]],
+                     "jac": lambda w: np.vstack([T, -T[fin]])}]
+    iterates = []  # (z, y, J) of each round's start and SLSQP's accepted iterates
+    steps, budget, reason, message, mu = 0, int(opt["max_iterations"]), "max_iterations", "", None
     prob.evaluate(p0)  # the initial design: a failure here is the caller's (as with L-BFGS-B)
     history.append(row_of(np.zeros(P)))
     try:
         for rnd in range(rounds):
             z = np.r_[to_z(prob.best[1]), 0.0]
-            y, _ = prob.evaluate(prob.best[1])
+            y, J = prob.evaluate(prob.best[1])
             new = competing_pairs(y[1:1 + nv], y[1 + nv:], margin)
             if pairs is not None:  # A grows: the old pairs and the new ones, a pair with each sign once
                 old = set(zip(pairs[0].tolist(), pairs[1].tolist(), pairs[2].tolist()))
                 keep = [k for k in range(len(new[0])) if (int(new[0][k]), int(new[1][k]), float(new[2][k])) not in old]
                 new = tuple(np.concatenate([a, b[keep]]) for a, b in zip(pairs, new))
             pairs = new
-            z[P] = max(float(np.max(-cons(np.r_[z[:P], 0.0]))), 0.0)  # τ = the largest pair's Ψ/Ψ0
-            res = minimize(f, z, jac=True, method="SLSQP", bounds=ub,
-                           constraints=[{"type": "ineq", "fun": cons, "jac": cons_jac}], callback=record,
+            z[P] = max(float(np.max(-cons_z(np.r_[z[:P], 0.0], y))), 0.0)  # τ = the largest pair's Ψ/Ψ0
+            iterates.append((z, y, J))
+            if metric is not None:  # w = 0 at the round's start
+                frame["z0"], z = z, np.zeros(P + 1)
+            res = minimize(f, z, jac=True, method="SLSQP", **box,
+                           constraints=[{"type": "ineq", "fun": cons, "jac": cons_jac}, *box_cons], callback=record,
                            options={"maxiter": max(budget - steps, 1), "ftol": float(opt.get("epigraph_ftol", 1e-9))})
             steps += int(res.nit)
+            mu = getattr(res, "multipliers", None)  # the pair constraints' come first
             message = str(res.message) if not stalled["yes"] else \
-                f"L fell by less than {rtol:g} (relative) in each of 2 iterations"
+                f"L fell by less than {rtol:g} (relative) in an iteration"
             reason = {0: "kkt", 9: "max_iterations", 99: "ftol"}.get(int(res.status), "line_search")
             # the largest pair at the best design, with its sign there, among A? (else A grows, SLSQP goes on)
             y, _ = prob.evaluate(prob.best[1])
@@ -263,6 +310,12 @@ def optimize_epigraph(rf, p0, bounds, method="adjoint", options=None, fd_eps=1e-
         reason = "rejected"
         message = f"stopped: more than {prob.max_rejected} trial designs without an equilibrium (last: {exc})"
         log.warning("%s", message)
+    # the curvature for a next problem: B0 updated along the accepted iterates (docstring)
+    B, npairs = B0, len(pairs[0]) if pairs is not None else 0
+    mu = np.zeros(npairs) if mu is None or len(mu) < npairs else np.maximum(np.asarray(mu[:npairs], float), 0.0)
+    lag = [f_z(z, y, J)[1] - jac_z(J).T @ mu for z, y, J in iterates] if npairs else []
+    for k in range(1, len(lag)):
+        B = damped_bfgs(B, iterates[k][0] - iterates[k - 1][0], lag[k] - lag[k - 1])
     prob.max_evaluations = None  # the result's own evaluation is not a trial
     p = prob.best[1]  # the evaluated design of least L (successful evaluations only)
     prob.evaluate(p)
@@ -272,4 +325,4 @@ def optimize_epigraph(rf, p0, bounds, method="adjoint", options=None, fd_eps=1e-
             "converged": reason in ("kkt", "ftol"), "steps": len(history) - 1, "evaluations": prob.evaluations,
             "wall_s": time.perf_counter() - t0, "last": prob.last, "solves": rf.equilibrium.solves,
             "rejected": prob.rejected, "fd_retries": prob.fd_retries, "fd_flipped": prob.fd_flipped,
-            "scale": scale, "hess_inv": None}
+            "scale": scale, "hess_inv": None, "metric": B}

@@ -49,7 +49,7 @@ def _reason(res):
 
 
 def optimize(rf, p0, bounds, method="adjoint", options=None, fd_eps=1e-4, fd_scheme="forward",
-             fd_solve="fresh", on_step=None):
+             fd_solve="fresh", on_step=None, metric=None):
     """Minimise the reduced objective `rf` over the box `bounds` from p0. Returns a dict: p,
     history rows (HISTORY_COLUMNS), message, reason (REASONS), converged (the gradient or ftol
     criterion), steps, evaluations, wall_s, last (p, state, metrics, L, gradient of the last
@@ -57,7 +57,7 @@ def optimize(rf, p0, bounds, method="adjoint", options=None, fd_eps=1e-4, fd_sch
     hess_inv (L-BFGS-B's inverse Hessian in them, a LinearOperator; None if it stopped early)."""
     opt = options if options is not None else pipeline_defaults()["optimizer"]
     if cobb_form(opt, method) == "epigraph":
-        return optimize_epigraph(rf, p0, bounds, method, opt, fd_eps, fd_scheme, fd_solve, on_step)
+        return optimize_epigraph(rf, p0, bounds, method, opt, fd_eps, fd_scheme, fd_solve, on_step, metric)
     prob = DesignProblem(rf, method, fd_eps, fd_scheme, fd_solve, predict=opt.get("predict", True))
     history = []
     t0 = time.perf_counter()

@@ -3,7 +3,7 @@
 * `lambda_front`: the minimisers of L_λ = L_Cobb + λ L_contact (+ the other configured terms)
   for a decreasing sequence of λ, by continuation outward from the configuration's λ0: each
   point's adjoint optimisation (`optimization.optimize`, L-BFGS-B or the epigraph form) starts
-  from its neighbour's design and equilibrium, λ0's from the initial design with the optimiser's
+  from its neighbour's design, equilibrium and curvature, λ0's from the initial design with the optimiser's
   own settings (so the front holds `brace optimize`'s optimum); then `neighbour_pass`.
 * `constrained`: the ε-constraint forms, "least Cobb with force ≤ F" (min L_Cobb s.t. F ≤ F_max)
   and "least force with Cobb ≤ target" (min F/F_ref s.t. Ψ ≤ Ψ_max), by an augmented
@@ -36,16 +36,17 @@ def _row(kind, lam, bound, res, t0, outer=1):
     p, state, metrics, L, _ = res["last"]
     return {"kind": kind, "lam": lam, "bound": bound, "design": np.array(p, float), "metrics": metrics,
             "state": state, "objective": float(L), "steps": int(res["steps"]), "outer": outer,
-            "seconds": time.perf_counter() - t0, "converged": bool(res["converged"])}
+            "seconds": time.perf_counter() - t0, "converged": bool(res["converged"]), "metric": res.get("metric")}
 
 
 def lambda_front(rf, p0, bounds, lambdas, options, on_point=None, start=0, start_options=None, passes=3):
     """Rows of the front at each λ of `lambdas` (returned in that order), by continuation from
     λ[start] (optimised from p0 and rf's state with `start_options`, default `options`) outward:
     toward the first λ, then again from λ[start]'s optimum toward the last. Each optimisation is
-    warm-started from its neighbour's design and equilibrium, with L-BFGS-B moved by the
-    quasi-Newton predictor of `predicted_design` when that lowers the new L. Then
-    `neighbour_pass`, until nothing changes (at most `passes` times)."""
+    warm-started from its neighbour's design and equilibrium: L-BFGS-B moved by the quasi-Newton
+    predictor of `predicted_design` when that lowers the new L, the epigraph form's SLSQP started
+    from the neighbour's estimate of the Lagrangian Hessian (`metric`) instead of the identity.
+    Then `neighbour_pass`, until nothing changes (at most `passes` times)."""
     rows, p, res, res_start = {}, np.asarray(p0, float), None, None
     for leg in ([start, *range(start - 1, -1, -1)], range(start + 1, len(lambdas))):
         if start in rows:  # the second leg starts again from λ[start]'s optimum
@@ -56,7 +57,8 @@ def lambda_front(rf, p0, bounds, lambdas, options, on_point=None, start=0, start
             rf.objective = Objective(rf.model, lam=lambdas[k])
             if res is not None and res["hess_inv"] is not None:
                 p = predicted_design(rf, p, bounds, res["scale"], res["hess_inv"])
-            res = optimize(rf, p, bounds, "adjoint", start_options if (k == start and start_options) else options)
+            res = optimize(rf, p, bounds, "adjoint", start_options if (k == start and start_options) else options,
+                           metric=None if res is None else res.get("metric"))
             res_start = res if k == start else res_start
             rows[k] = _row("lambda", float(lambdas[k]), math.nan, res, t0)
             p = rows[k]["design"]
@@ -97,7 +99,7 @@ def neighbour_pass(rf, bounds, lambdas, rows, options, skip=None, rtol=1e-3):
         t0 = time.perf_counter()
         rf.equilibrium.start_from(rows[nb]["state"], rows[nb]["design"])
         try:
-            res = optimize(rf, rows[nb]["design"], bounds, "adjoint", options)
+            res = optimize(rf, rows[nb]["design"], bounds, "adjoint", options, metric=rows[nb].get("metric"))
         except ConvergenceError as exc:  # the point keeps its own optimum
             log.warning("pareto: λ = %.4g: optimising again from its neighbour failed (%s)", lambdas[k], exc)
             continue
