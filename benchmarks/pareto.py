@@ -76,7 +76,8 @@ def main(argv=None):
         print(f"{sid}: optimize {t_opt:.1f} s, front {t_front:.1f} s ({r['ratio']:.2f}x wall, "
               f"{r['ratio_cpu']:.2f}x CPU), Cobb non-increasing in the force "
               f"{r['cobb_non_increasing']} (largest rise {r['largest_cobb_rise_deg']:.3f} deg), in L_contact "
-              f"{r['cobb_non_increasing_in_L_contact']} ({r['largest_cobb_rise_in_L_contact_deg']:.3f} deg), L(opt)/L(front at "
+              f"{r['cobb_non_increasing_in_L_contact']} ({r['largest_cobb_rise_in_L_contact_deg']:.3f} deg), "
+              f"L(opt)/L(front at "
               f"lambda0) - 1 = {r['L_relative_difference']:.2e}, Cobb above front {r['cobb_above_front_deg']:.3f} deg",
               flush=True)
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
