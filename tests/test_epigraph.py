@@ -5,8 +5,8 @@ L-BFGS-B where L is smooth (coarse S1, one curve)."""
 import numpy as np
 import pytest
 
-from brace_cli.anatomy.cobb import _tilt_and_grad
-from brace_cli.design.epigraph import EpigraphProblem, competing_pairs, damped_bfgs, tilts_and_gradients
+from brace_cli.anatomy.cobb import tilts_and_gradients
+from brace_cli.design.epigraph import EpigraphProblem, competing_pairs, damped_bfgs
 from brace_cli.design.objective import Objective, ReducedObjective
 from brace_cli.design.optimization import REASONS, DesignProblem, cobb_form, optimize
 from brace_cli.errors import InputError
@@ -22,8 +22,10 @@ def test_tilts_and_gradients_closed_form():
     V[1] *= -1  # the endplate line has no orientation: v and −v give the same tilt
     a, G = tilts_and_gradients(V)
     assert np.allclose(a, ang, atol=1e-12)
-    for k in range(5):
-        assert np.allclose(G[k], _tilt_and_grad(V[k])[1], rtol=1e-13, atol=0)
+    r2 = V[:, 0] ** 2 + V[:, 1] ** 2  # the closed-form gradient (−v_y, v_x, 0)/(v_x² + v_y²)
+    assert np.allclose(G, np.c_[-V[:, 1] / r2, V[:, 0] / r2, np.zeros(5)], rtol=1e-14, atol=0)
+    with pytest.raises(ValueError, match="perpendicular"):
+        tilts_and_gradients(np.array([[0.0, 0.0, 1.0]]))
     d = np.random.default_rng(0).normal(size=V.shape)
     errs = []
     for h in (1e-3, 1e-4):

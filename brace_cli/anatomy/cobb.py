@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["endplate_angles", "cobb_angle", "cobb_angle_fixed", "frontal_tilt", "main_curve"]
+__all__ = ["endplate_angles", "cobb_angle", "cobb_angle_fixed", "frontal_tilt", "main_curve", "tilts_and_gradients"]
 
 
 def frontal_tilt(v: np.ndarray) -> np.ndarray:
@@ -67,19 +67,24 @@ def cobb_angle(rotations: np.ndarray, endplate_sup: np.ndarray,
     return float(diff[i, j]), i, j
 
 
-def _tilt_and_grad(v: np.ndarray) -> tuple[float, np.ndarray]:
-    """alpha(v) and d alpha / d v for one 3-vector.
+def tilts_and_gradients(V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Frontal tilts alpha (n,) of the endplate vectors V (n,3) and d alpha / dV (n,3).
 
     alpha = atan(v_y / v_x) (equal to the flipped atan2 away from v_x = 0), so
     d alpha/dv = (-v_y, v_x, 0) / (v_x^2 + v_y^2), which is invariant under v -> -v.
     """
-    v = np.asarray(v, dtype=float)
-    alpha = float(frontal_tilt(v))
-    r2 = v[0] ** 2 + v[1] ** 2
-    if r2 == 0.0:
+    V = np.asarray(V, dtype=float)
+    r2 = V[:, 0] ** 2 + V[:, 1] ** 2
+    if np.any(r2 == 0.0):
         raise ValueError("endplate direction is perpendicular to the frontal plane")
-    g = np.array([-v[1], v[0], 0.0]) / r2
-    return alpha, g
+    G = np.stack([-V[:, 1], V[:, 0], np.zeros(len(V))], axis=1) / r2[:, None]
+    return frontal_tilt(V), G
+
+
+def _tilt_and_grad(v: np.ndarray) -> tuple[float, np.ndarray]:
+    """alpha(v) and d alpha / d v for one 3-vector (`tilts_and_gradients`)."""
+    a, G = tilts_and_gradients(np.asarray(v, dtype=float)[None])
+    return float(a[0]), G[0]
 
 
 def cobb_angle_fixed(v_sup_world: np.ndarray, v_inf_world: np.ndarray

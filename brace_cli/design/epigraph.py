@@ -30,7 +30,7 @@ import time
 import numpy as np
 from scipy.optimize import minimize
 
-from brace_cli.anatomy.cobb import frontal_tilt
+from brace_cli.anatomy.cobb import frontal_tilt, tilts_and_gradients
 from brace_cli.design.problem import DesignProblem, TooManyRejected
 from brace_cli.errors import ConvergenceError, InputError
 from brace_cli.mechanics.newton import CholmodNotPositiveDefiniteError
@@ -41,14 +41,6 @@ log = logging.getLogger("brace.optimize")
 
 class EvaluationCap(Exception):
     """`max_evaluations` designs were evaluated: the run ends at the best one."""
-
-
-def tilts_and_gradients(V):
-    """Frontal tilts α (n,) of the endplate vectors V (n,3) and dα/dV (n,3):
-    α = atan(v_y/v_x), dα/dv = (−v_y, v_x, 0)/(v_x² + v_y²) (anatomy/cobb.py)."""
-    r2 = V[:, 0] ** 2 + V[:, 1] ** 2
-    G = np.stack([-V[:, 1], V[:, 0], np.zeros(len(V))], axis=1) / r2[:, None]
-    return frontal_tilt(V), G
 
 
 def competing_pairs(a_sup, a_inf, margin):
