@@ -122,9 +122,11 @@ class ReducedObjective:
         """{name: value} (internal units) of the measures `names` at evaluation `ev`."""
         return {name: self._measure(ev, ends, name) for name in names}
 
-    def _contact_sum(self, c_ev, name, gradient=False, design=False):
-        """The pressure p-norm P_q (Pa) or the total force (N) by `metrics.contact_sum`, with its
-        quantity rows and design partial on request (S = 0: P_q = 0 with zero derivatives)."""
+    def contact_measure(self, c_ev, name, gradient=False, design=False):
+        """The contact measure `name` at a contact evaluation `c_ev`: the total force (N,
+        `force`) or the pressure p-norm P_q (Pa, `pressure_norm`), by `metrics.contact_sum`; with
+        `gradient` also its quantity rows (index, ∂/∂y), with `design` its partial ∂/∂p at fixed
+        DoFs (S = 0: P_q = 0 with zero derivatives)."""
         obj, c = self.objective, self.model.contact
         if name == "force":
             return contact_sum(c, c_ev, identity, gradient, design)
@@ -146,7 +148,7 @@ class ReducedObjective:
         if name in SPINE_MEASURES:
             return self.model.spine.value(name, ev.Y)
         c_ev = ev.term_evals.get(CONTACT)
-        return 0.0 if c_ev is None else self._contact_sum(c_ev, name)
+        return 0.0 if c_ev is None else self.contact_measure(c_ev, name)
 
     def _add_gradient(self, ev, ends, name, slope, gLy, dLdp):
         """gLy += slope ∂m/∂y, dLdp += slope ∂m/∂p of measure `name` (in place)."""
@@ -168,7 +170,7 @@ class ReducedObjective:
             if sysm.n_parameters:
                 dLdp += slope * energy_parameter_gradient(sysm, ev, (CONTACT,))
             return
-        _, (idx, g), dp = self._contact_sum(c_ev, name, gradient=True, design=sysm.n_parameters > 0)
+        _, (idx, g), dp = self.contact_measure(c_ev, name, gradient=True, design=sysm.n_parameters > 0)
         if g is not None and len(idx):
             gLy += sum_rows(idx, slope * g, len(gLy))
         dLdp += slope * dp
@@ -212,7 +214,7 @@ class ReducedObjective:
         c = self.contact_record()
         if c is not None:
             out["peak_pressure_kPa"] = float(c["pressure_Pa"].max(initial=0.0)) / 1e3
-            out["peak_pressure_pnorm_kPa"] = self._contact_sum(ev.term_evals[CONTACT], "pressure_norm") / 1e3
+            out["peak_pressure_pnorm_kPa"] = self.contact_measure(ev.term_evals[CONTACT], "pressure_norm") / 1e3
             out["strap_tension_N"] = float(self.model.strap.tensions(ev.Y).max(initial=0.0))
         for name in ENERGY_TERMS:
             out[f"W_{name}_J"] = float(ev.energies.get(name, 0.0))

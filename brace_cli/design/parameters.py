@@ -148,7 +148,7 @@ def force_scale_gradient(rf, state, S, names):
         return np.zeros(len(names))
     theta = current_scales(model)
     ev = rf.equilibrium.evaluation(state)
-    F0, (idx, g) = rf._contact_sum(ev.term_evals["contact"], "force", gradient=True)
+    F0, (idx, g) = rf.contact_measure(ev.term_evals["contact"], "force", gradient=True)
     gy = np.zeros_like(ev.gy)
     if g is not None and len(idx):
         gy += sum_rows(idx, g, len(gy))
