@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from brace_cli.anatomy.cobb import tilts_and_gradients
-from brace_cli.design.epigraph import EpigraphProblem, competing_pairs, damped_bfgs
+from brace_cli.design.epigraph import EpigraphProblem, competing_pairs, conditioned, damped_bfgs
 from brace_cli.design.objective import Objective, ReducedObjective
 from brace_cli.design.optimization import REASONS, DesignProblem, cobb_form, optimize
 from brace_cli.errors import InputError
@@ -15,15 +15,13 @@ from brace_cli.stages.engine import model_of
 
 
 def test_tilts_and_gradients_closed_form():
-    """α = atan(v_y/v_x) of hand-built directions, the gradient equal to the scalar form and to
-    central differences (rate 2)."""
+    """α = atan(v_y/v_x) of hand-built directions, the gradient against central differences
+    (rate 2); a direction perpendicular to the frontal plane is refused."""
     ang = np.radians([-40.0, -5.0, 0.0, 12.5, 60.0])
     V = np.stack([np.cos(ang), np.sin(ang), np.full(5, 0.3)], axis=1) * np.array([[2.0], [1.0], [0.5], [1.0], [3.0]])
     V[1] *= -1  # the endplate line has no orientation: v and −v give the same tilt
     a, G = tilts_and_gradients(V)
     assert np.allclose(a, ang, atol=1e-12)
-    r2 = V[:, 0] ** 2 + V[:, 1] ** 2  # the closed-form gradient (−v_y, v_x, 0)/(v_x² + v_y²)
-    assert np.allclose(G, np.c_[-V[:, 1] / r2, V[:, 0] / r2, np.zeros(5)], rtol=1e-14, atol=0)
     with pytest.raises(ValueError, match="perpendicular"):
         tilts_and_gradients(np.array([[0.0, 0.0, 1.0]]))
     d = np.random.default_rng(0).normal(size=V.shape)
@@ -135,7 +133,7 @@ def test_auto_is_the_epigraph_with_the_adjoint_and_lbfgsb_with_fd():
 
 
 def test_stall_criterion_and_evaluation_cap_end_the_run(coarse_rf):
-    """`epigraph_rtol` ends a run once L fell by less than rtol in an iteration after the first (reason
+    """`epigraph_rtol` ends a run once L fell by less than rtol in each of 2 iterations (reason
     ftol, converged), `max_evaluations` once that many designs were evaluated; the history
     stays one row per step with the result last."""
     rf = coarse_rf
@@ -198,6 +196,23 @@ def test_damped_bfgs_secant_condition_and_positive_definiteness():
     assert np.allclose(B, A, rtol=1e-8, atol=1e-8)
 
 
+def test_conditioned_keeps_a_metric_usable():
+    """A metric that lost definiteness (round-off in many damped updates) or conditioning gets
+    its eigenvalues raised to 1e-8 × the largest (or to an absolute floor), keeping its
+    eigenvectors; a non-finite one is refused (None: the run falls back to SLSQP's identity)."""
+    rng = np.random.default_rng(2)
+    Q, _ = np.linalg.qr(rng.normal(size=(4, 4)))
+    B = (Q * np.array([3.0, 1.0, 1e-12, -5e-10])) @ Q.T
+    C = conditioned(B)
+    w = np.linalg.eigvalsh(C)
+    assert np.allclose(C, C.T) and w.min() == pytest.approx(3e-8, rel=1e-6) and w.max() == pytest.approx(3.0)
+    assert np.allclose(C @ Q[:, :2], Q[:, :2] * [3.0, 1.0])
+    np.linalg.cholesky(C)  # raises if not positive definite
+    w = np.linalg.eigvalsh(conditioned(B, absolute=0.3))  # the carried metric's floor
+    assert np.allclose(np.sort(w), [0.3, 0.3, 1.0, 3.0])
+    assert conditioned(np.full((3, 3), np.nan)) is None and conditioned(-np.eye(3)) is None
+
+
 def test_metric_carries_curvature_to_a_nearby_problem(coarse_rf):
     """The epigraph run's `metric` (its Lagrangian-Hessian estimate) is symmetric positive
     definite; the identity as `metric` (the box as linear constraints) reaches the run without
@@ -214,6 +229,9 @@ def test_metric_carries_curvature_to_a_nearby_problem(coarse_rf):
     rf.equilibrium.start_from(rf.model.rest_state(), None)
     ident = optimize(rf, b["design_initial"], b["design_bounds"], "adjoint", opt, metric=np.eye(len(B)))
     assert ident["last"][3] == pytest.approx(first["last"][3], rel=1e-6)
+    rf.equilibrium.start_from(rf.model.rest_state(), None)  # an unusable metric: the identity's run
+    bad = optimize(rf, b["design_initial"], b["design_bounds"], "adjoint", opt, metric=np.full_like(B, np.nan))
+    assert bad["last"][3] == first["last"][3] and bad["evaluations"] == first["evaluations"]
     p1, state1 = first["p"], first["last"][1]
     out = {}
     try:

@@ -158,6 +158,7 @@ def test_continuation_runs_outward_from_lambda0(coarse_pipeline_cli, monkeypatch
     assert not np.allclose(d[2], d[0])
     # each continuation point starts from its neighbour's curvature, λ0's from SLSQP's identity
     assert seen[0][2] is None and all(s[2] is not None for s in seen[1:5])
+    assert seen[3][2] is seen[1][2]  # the second leg starts from λ0's curvature too
 
 
 def test_neighbour_pass_replaces_a_point_its_neighbour_beats(coarse_s1):

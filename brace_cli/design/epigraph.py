@@ -28,6 +28,7 @@ import logging
 import time
 
 import numpy as np
+from scipy.linalg import solve_triangular
 from scipy.optimize import minimize
 
 from brace_cli.anatomy.cobb import frontal_tilt, tilts_and_gradients
@@ -69,6 +70,7 @@ class EpigraphProblem(DesignProblem):
         self.pieces = None
         self.best = None  # (L, p) of the successful evaluation of least L
         self.max_evaluations = None  # EvaluationCap past this many designs
+        self.failed = set()  # designs (bytes of p) without an equilibrium
 
     def cobb_part(self, tau):
         """Σ_c ℓ_c(Ψ0 τ) and its τ-derivative."""
@@ -129,6 +131,7 @@ class EpigraphProblem(DesignProblem):
             if self.rejected > self.max_rejected:
                 raise TooManyRejected(str(exc)) from None
             log.warning("no equilibrium at trial design %s (%s): step rejected", np.array2string(p, precision=4), exc)
+            self.failed.add(key)
             self.eq.start_from(self.last[1], self.last[0])
             y, J = self.pieces
             y = y.copy()
@@ -162,6 +165,25 @@ def damped_bfgs(B, s, y):
     return B - np.outer(Bs, Bs) / sBs + np.outer(r, r) / float(s @ r)
 
 
+#: a carried metric's eigenvalues are raised to this (in SLSQP's variables, where the identity is
+#: its own start): a neighbour's curvature estimate that calls a direction flatter lets SLSQP's
+#: first steps overshoot there (docs/objective.md, "Curvature from a nearby problem")
+METRIC_FLOOR = 0.3
+
+
+def conditioned(B, floor=1e-8, absolute=0.0):
+    """B symmetrised, its eigenvalues raised to at least `floor` × the largest and to `absolute`
+    (a metric that stays positive definite and invertible through many updates); None if B is
+    not finite or has no positive eigenvalue."""
+    B = np.asarray(B, float)
+    if not np.all(np.isfinite(B)):
+        return None
+    w, V = np.linalg.eigh(0.5 * (B + B.T))
+    if not w[-1] > 0:
+        return None
+    return (V * np.maximum(w, max(floor * w[-1], absolute))) @ V.T
+
+
 def optimize_epigraph(rf, p0, bounds, method="adjoint", options=None, fd_eps=1e-4, fd_scheme="forward",
                       fd_solve="fresh", on_step=None, metric=None):
     """`optimization.optimize` in the epigraph form (module doc): the same arguments and result
@@ -176,11 +198,13 @@ def optimize_epigraph(rf, p0, bounds, method="adjoint", options=None, fd_eps=1e-
 
     Curvature: SLSQP starts each run from an identity Hessian of the Lagrangian in its variables
     z = (u, τ). `metric` (a positive definite (P+1, P+1) matrix B in z, e.g. a nearby problem's
-    `result["metric"]`) makes that start B instead: SLSQP then works on w with z = z_start + R⁻¹w,
+    `result["metric"]`; its eigenvalues raised to METRIC_FLOOR) makes that start B instead: SLSQP
+    then works on w with z = z_start + R⁻¹w,
     B = RᵀR, the box on u (and τ ≥ 0) as linear constraints on w. The result's `metric` is B (or
     the identity) updated by the damped BFGS formula with the accepted iterates' steps and
     Lagrangian-gradient changes (the final multipliers of the pair constraints): an estimate of
-    the Lagrangian Hessian at the optimum in z, for a continuation's next problem."""
+    the Lagrangian Hessian at the optimum in z, for a continuation's next problem. With a metric
+    the stall criterion (`epigraph_rtol`) needs one iteration of small decrease, else two."""
     opt = options
     prob = EpigraphProblem(rf, method, fd_eps, fd_scheme, fd_solve, predict=opt.get("predict", True))
     for t in prob.cobb_terms:  # the epigraph form needs ℓ_c nondecreasing: checked on a grid
@@ -198,6 +222,9 @@ def optimize_epigraph(rf, p0, bounds, method="adjoint", options=None, fd_eps=1e-
     ulo, uhi = (bounds[:, 0] - p0) / scale, (bounds[:, 1] - p0) / scale
     prob.max_evaluations = int(opt["max_evaluations"])
     rtol = float(opt.get("epigraph_rtol") or 0.0)
+    # the stall criterion: L fell by < rtol in an iteration after the first, in each of two from
+    # SLSQP's identity (a short step of a poor model also decreases L little)
+    n_stall = 1 if metric is not None else 2
     stalled = {"yes": False, "best": []}  # best: the least L so far at each callback
 
     def row_of(u):
@@ -211,15 +238,16 @@ def optimize_epigraph(rf, p0, bounds, method="adjoint", options=None, fd_eps=1e-
         """SLSQP's callback (scipy passes the iteration's first trial point): a history row when
         the design moved; the stall criterion on the least L so far."""
         z = zof(w)
-        iterates.append((z, *prob.evaluate(to_p(z))))
+        prob.evaluate(to_p(z))
         if prob.evaluations > history[-1][5]:
             history.append(row_of(z))
             if on_step:
                 on_step(len(history) - 1, history[-1])
         b = stalled["best"]
         b.append(prob.best[0])
-        if rtol > 0 and len(b) >= 2 and b[-2] - b[-1] < rtol * abs(b[-1]):
-            stalled["yes"] = True  # the least L fell by < rtol in an iteration after the first
+        if rtol > 0 and len(b) > n_stall and all(x - y < rtol * abs(y) for x, y in zip(b[-n_stall - 1:-1],
+                                                                                    b[-n_stall:])):
+            stalled["yes"] = True  # the least L fell by < rtol in each of the last n_stall iterations
             raise StopIteration
 
     def f_z(z, y, J):
@@ -248,11 +276,23 @@ def optimize_epigraph(rf, p0, bounds, method="adjoint", options=None, fd_eps=1e-
         return cons_z(z, prob.evaluate(to_p(z))[0])
 
     def cons_jac(w):
-        return jac_z(prob.evaluate(to_p(zof(w)))[1]) @ T
+        """The constraints' Jacobian, which SLSQP asks at its start and at each accepted iterate:
+        where the iterates for the returned metric are recorded (designs with an equilibrium)."""
+        z = zof(w)
+        p = to_p(z)
+        y, J = prob.evaluate(p)
+        if p.tobytes() not in prob.failed:
+            iterates.append((z, y, J))
+        return jac_z(J) @ T
 
     zlo, zhi = np.r_[ulo, 0.0], np.r_[uhi, np.inf]
-    B0 = np.eye(P + 1) if metric is None else np.array(metric, float)
-    T = np.eye(P + 1) if metric is None else np.linalg.inv(np.linalg.cholesky(B0).T)  # z = z_start + T w
+    B0 = None if metric is None else conditioned(metric, absolute=METRIC_FLOOR)
+    try:  # z = z_start + T w, T = R⁻¹ with B0 = RᵀR
+        T = np.eye(P + 1) if B0 is None else solve_triangular(np.linalg.cholesky(B0).T, np.eye(P + 1))
+    except np.linalg.LinAlgError:
+        B0 = None
+    if B0 is None:  # no metric, or an unusable one: SLSQP's identity
+        metric, B0, T = None, np.eye(P + 1), np.eye(P + 1)
     frame = {"z0": np.zeros(P + 1)}
     zof = lambda w: frame["z0"] + T @ np.asarray(w, float)  # noqa: E731
     if metric is None:  # w = z, SLSQP's own bounds on it
@@ -262,7 +302,7 @@ def optimize_epigraph(rf, p0, bounds, method="adjoint", options=None, fd_eps=1e-
         box = {}
         box_cons = [{"type": "ineq", "fun": lambda w: np.r_[zof(w) - zlo, (zhi - zof(w))[fin]],
                      "jac": lambda w: np.vstack([T, -T[fin]])}]
-    iterates = []  # (z, y, J) of each round's start and SLSQP's accepted iterates
+    iterates = []  # (z, y, J) of each round's start and SLSQP's accepted iterates (`cons_jac`)
     steps, budget, reason, message, mu = 0, int(opt["max_iterations"]), "max_iterations", "", None
     prob.evaluate(p0)  # the initial design: a failure here is the caller's (as with L-BFGS-B)
     history.append(row_of(np.zeros(P)))
@@ -277,16 +317,16 @@ def optimize_epigraph(rf, p0, bounds, method="adjoint", options=None, fd_eps=1e-
                 new = tuple(np.concatenate([a, b[keep]]) for a, b in zip(pairs, new))
             pairs = new
             z[P] = max(float(np.max(-cons_z(np.r_[z[:P], 0.0], y))), 0.0)  # τ = the largest pair's Ψ/Ψ0
-            iterates.append((z, y, J))
+            stalled["best"] = []  # the stall criterion counts this round's iterations
             if metric is not None:  # w = 0 at the round's start
                 frame["z0"], z = z, np.zeros(P + 1)
             res = minimize(f, z, jac=True, method="SLSQP", **box,
                            constraints=[{"type": "ineq", "fun": cons, "jac": cons_jac}, *box_cons], callback=record,
                            options={"maxiter": max(budget - steps, 1), "ftol": float(opt.get("epigraph_ftol", 1e-9))})
             steps += int(res.nit)
-            mu = getattr(res, "multipliers", None)  # the pair constraints' come first
+            mu = (len(pairs[0]), getattr(res, "multipliers", None))  # the pair constraints' come first
             message = str(res.message) if not stalled["yes"] else \
-                f"L fell by less than {rtol:g} (relative) in an iteration"
+                f"L fell by less than {rtol:g} (relative) in each of the last {n_stall} iteration(s)"
             reason = {0: "kkt", 9: "max_iterations", 99: "ftol"}.get(int(res.status), "line_search")
             # the largest pair at the best design, with its sign there, among A? (else A grows, SLSQP goes on)
             y, _ = prob.evaluate(prob.best[1])
@@ -303,11 +343,20 @@ def optimize_epigraph(rf, p0, bounds, method="adjoint", options=None, fd_eps=1e-
         message = f"stopped: more than {prob.max_rejected} trial designs without an equilibrium (last: {exc})"
         log.warning("%s", message)
     # the curvature for a next problem: B0 updated along the accepted iterates (docstring)
+    # (a round cut short by a cap keeps the round before's multipliers: A grew by appending, so
+    # they are its first pairs', the new pairs' are 0)
     B, npairs = B0, len(pairs[0]) if pairs is not None else 0
-    mu = np.zeros(npairs) if mu is None or len(mu) < npairs else np.maximum(np.asarray(mu[:npairs], float), 0.0)
-    lag = [f_z(z, y, J)[1] - jac_z(J).T @ mu for z, y, J in iterates] if npairs else []
+    lam = np.zeros(npairs)
+    if mu is not None and mu[1] is not None:
+        k = min(mu[0], npairs, len(mu[1]))
+        lam[:k] = np.maximum(np.asarray(mu[1][:k], float), 0.0)
+    lag = [f_z(z, y, J)[1] - jac_z(J).T @ lam for z, y, J in iterates] if npairs else []
     for k in range(1, len(lag)):
-        B = damped_bfgs(B, iterates[k][0] - iterates[k - 1][0], lag[k] - lag[k - 1])
+        step = iterates[k][0] - iterates[k - 1][0]
+        if np.linalg.norm(step) > 1e-8 * (1.0 + np.linalg.norm(iterates[k][0])):  # no round-off steps
+            B = damped_bfgs(B, step, lag[k] - lag[k - 1])
+    B = conditioned(B)
+    B = np.eye(P + 1) if B is None else B
     prob.max_evaluations = None  # the result's own evaluation is not a trial
     p = prob.best[1]  # the evaluated design of least L (successful evaluations only)
     prob.evaluate(p)
