@@ -167,7 +167,7 @@ optimizer:
                                # fixed_ends with finite differences (their truncation stalls SLSQP)
   epigraph_margin: 0.5         # epigraph: constrain the pairs within this fraction of the largest Cobb angle
   epigraph_ftol: 1.0e-9        # epigraph: SLSQP's tolerance on the change of the objective
-  epigraph_rtol: 0.0           # epigraph: also end when L fell by less than this (relative) in each of 2 iterations (1 with a carried metric)
+  epigraph_rtol: 0.0           # epigraph: also end when L fell by less than this (relative) in each of 2 iterations
   epigraph_rounds: 3           # epigraph: at most this many SLSQP runs (A grows when a new pair is the largest)
   epigraph_scale: 0.5          # epigraph: SLSQP's variables u = (p - p0)/(scale x bound width) (docs/objective.md)
   tolerance_N: 1.0e-8          # Newton residual of the optimiser's solves: L's round-off (~4e-3 x residual/N,
@@ -178,7 +178,7 @@ pareto:
   points: 9                    # lambda values, geometric between the two factors (default lambda at the middle)
   lambda_factors: [3.0, 0.3333333333333333]  # first and last lambda / the objective's lambda (decreasing: the force rises)
   gtol: 5.0e-3                 # L-BFGS-B's projected-gradient tolerance of the points beside lambda0's (null: optimizer.gtol)
-  epigraph_rtol: 1.0e-3        # epigraph: those points also end when L fell by less than this (relative) in an iteration (2 without a metric)
+  epigraph_rtol: 1.0e-3        # epigraph: those points also end when L fell by less than this (relative) in 2 iterations
   penalty_rho: 20.0            # augmented Lagrangian of the epsilon-constraint forms: penalty parameter
   outer_iterations: 6          # ... at most this many multiplier updates
   constraint_tolerance: 1.0e-3 # ... until the relative violation is below this and the multiplier settled

@@ -203,8 +203,7 @@ def optimize_epigraph(rf, p0, bounds, method="adjoint", options=None, fd_eps=1e-
     B = RᵀR, the box on u (and τ ≥ 0) as linear constraints on w. The result's `metric` is B (or
     the identity) updated by the damped BFGS formula with the accepted iterates' steps and
     Lagrangian-gradient changes (the final multipliers of the pair constraints): an estimate of
-    the Lagrangian Hessian at the optimum in z, for a continuation's next problem. With a metric
-    the stall criterion (`epigraph_rtol`) needs one iteration of small decrease, else two."""
+    the Lagrangian Hessian at the optimum in z, for a continuation's next problem."""
     opt = options
     prob = EpigraphProblem(rf, method, fd_eps, fd_scheme, fd_solve, predict=opt.get("predict", True))
     for t in prob.cobb_terms:  # the epigraph form needs ℓ_c nondecreasing: checked on a grid
@@ -222,9 +221,6 @@ def optimize_epigraph(rf, p0, bounds, method="adjoint", options=None, fd_eps=1e-
     ulo, uhi = (bounds[:, 0] - p0) / scale, (bounds[:, 1] - p0) / scale
     prob.max_evaluations = int(opt["max_evaluations"])
     rtol = float(opt.get("epigraph_rtol") or 0.0)
-    # the stall criterion: L fell by < rtol in an iteration after the first, in each of two from
-    # SLSQP's identity (a short step of a poor model also decreases L little)
-    n_stall = 1 if metric is not None else 2
     stalled = {"yes": False, "best": []}  # best: the least L so far at each callback
 
     def row_of(u):
@@ -245,9 +241,8 @@ def optimize_epigraph(rf, p0, bounds, method="adjoint", options=None, fd_eps=1e-
                 on_step(len(history) - 1, history[-1])
         b = stalled["best"]
         b.append(prob.best[0])
-        if rtol > 0 and len(b) > n_stall and all(x - y < rtol * abs(y) for x, y in zip(b[-n_stall - 1:-1],
-                                                                                    b[-n_stall:])):
-            stalled["yes"] = True  # the least L fell by < rtol in each of the last n_stall iterations
+        if rtol > 0 and len(b) >= 3 and all(x - y < rtol * abs(y) for x, y in zip(b[-3:-1], b[-2:])):
+            stalled["yes"] = True  # the least L fell by < rtol in each of 2 iterations
             raise StopIteration
 
     def f_z(z, y, J):
@@ -326,7 +321,7 @@ def optimize_epigraph(rf, p0, bounds, method="adjoint", options=None, fd_eps=1e-
             steps += int(res.nit)
             mu = (len(pairs[0]), getattr(res, "multipliers", None))  # the pair constraints' come first
             message = str(res.message) if not stalled["yes"] else \
-                f"L fell by less than {rtol:g} (relative) in each of the last {n_stall} iteration(s)"
+                f"L fell by less than {rtol:g} (relative) in each of 2 iterations"
             reason = {0: "kkt", 9: "max_iterations", 99: "ftol"}.get(int(res.status), "line_search")
             # the largest pair at the best design, with its sign there, among A? (else A grows, SLSQP goes on)
             y, _ = prob.evaluate(prob.best[1])
