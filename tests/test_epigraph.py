@@ -229,9 +229,10 @@ def test_metric_carries_curvature_to_a_nearby_problem(coarse_rf):
     rf.equilibrium.start_from(rf.model.rest_state(), None)
     ident = optimize(rf, b["design_initial"], b["design_bounds"], "adjoint", opt, metric=np.eye(len(B)))
     assert ident["last"][3] == pytest.approx(first["last"][3], rel=1e-6)
-    rf.equilibrium.start_from(rf.model.rest_state(), None)  # an unusable metric: the identity's run
-    bad = optimize(rf, b["design_initial"], b["design_bounds"], "adjoint", opt, metric=np.full_like(B, np.nan))
-    assert bad["last"][3] == first["last"][3] and bad["evaluations"] == first["evaluations"]
+    for bad_metric in (np.full_like(B, np.nan), np.eye(3)):  # not finite; the wrong shape
+        rf.equilibrium.start_from(rf.model.rest_state(), None)
+        bad = optimize(rf, b["design_initial"], b["design_bounds"], "adjoint", opt, metric=bad_metric)
+        assert bad["last"][3] == first["last"][3] and bad["evaluations"] == first["evaluations"]
     p1, state1 = first["p"], first["last"][1]
     out = {}
     try:

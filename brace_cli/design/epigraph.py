@@ -271,8 +271,9 @@ def optimize_epigraph(rf, p0, bounds, method="adjoint", options=None, fd_eps=1e-
         return cons_z(z, prob.evaluate(to_p(z))[0])
 
     def cons_jac(w):
-        """The constraints' Jacobian, which SLSQP asks at its start and at each accepted iterate:
-        where the iterates for the returned metric are recorded (designs with an equilibrium)."""
+        """The constraints' Jacobian, which SLSQP asks at its start and at each accepted iterate
+        it goes on from (not at line-search trials, nor at an iterate it stops at): where the
+        iterates for the returned metric are recorded (designs with an equilibrium)."""
         z = zof(w)
         p = to_p(z)
         y, J = prob.evaluate(p)
@@ -281,13 +282,12 @@ def optimize_epigraph(rf, p0, bounds, method="adjoint", options=None, fd_eps=1e-
         return jac_z(J) @ T
 
     zlo, zhi = np.r_[ulo, 0.0], np.r_[uhi, np.inf]
-    B0 = None if metric is None else conditioned(metric, absolute=METRIC_FLOOR)
-    try:  # z = z_start + T w, T = R⁻¹ with B0 = RᵀR
-        T = np.eye(P + 1) if B0 is None else solve_triangular(np.linalg.cholesky(B0).T, np.eye(P + 1))
-    except np.linalg.LinAlgError:
-        B0 = None
-    if B0 is None:  # no metric, or an unusable one: SLSQP's identity
+    usable = metric is not None and np.shape(metric) == (P + 1, P + 1)
+    B0 = conditioned(metric, absolute=METRIC_FLOOR) if usable else None  # eigenvalues ≥ 0.3: Cholesky holds
+    if B0 is None:  # no metric, or an unusable one (not finite, wrong shape): SLSQP's identity
         metric, B0, T = None, np.eye(P + 1), np.eye(P + 1)
+    else:  # z = z_start + T w, T = R⁻¹ with B0 = RᵀR
+        T = solve_triangular(np.linalg.cholesky(B0).T, np.eye(P + 1))
     frame = {"z0": np.zeros(P + 1)}
     zof = lambda w: frame["z0"] + T @ np.asarray(w, float)  # noqa: E731
     if metric is None:  # w = z, SLSQP's own bounds on it
@@ -311,7 +311,8 @@ def optimize_epigraph(rf, p0, bounds, method="adjoint", options=None, fd_eps=1e-
                 keep = [k for k in range(len(new[0])) if (int(new[0][k]), int(new[1][k]), float(new[2][k])) not in old]
                 new = tuple(np.concatenate([a, b[keep]]) for a, b in zip(pairs, new))
             pairs = new
-            z[P] = max(float(np.max(-cons_z(np.r_[z[:P], 0.0], y))), 0.0)  # τ = the largest pair's Ψ/Ψ0
+            # τ = the largest pair's Ψ/Ψ0 at the design SLSQP starts from (z's round trip of best)
+            z[P] = max(float(np.max(-cons_z(np.r_[z[:P], 0.0], prob.evaluate(to_p(z))[0]))), 0.0)
             stalled["best"] = []  # the stall criterion counts this round's iterations
             if metric is not None:  # w = 0 at the round's start
                 frame["z0"], z = z, np.zeros(P + 1)
