@@ -62,6 +62,17 @@ def test_relaxed_step_that_pays_off_is_kept():
     assert info.converged and abs(x[0]) < 1e-9 and sysm.accepted[:2] == pytest.approx([0.9, -0.729])
 
 
+def test_relaxed_step_must_land_where_the_hessian_is_exact():
+    """From 2 the full step lands at −8, residual 0.992: with the exact Hessian used below
+    1 N it goes on probation (above); below 0.95 N it would land outside that region, so it is
+    backtracked like any step that raises W: halved to −3 (W still above W(2)), then to −0.5."""
+    sysm = Separable()
+    x, info = solve(sysm, np.array([2.0]), SolverSettings(**SETTINGS, exact_below_N=0.95))
+    assert info.converged and abs(x[0]) < 1e-9
+    assert sysm.accepted[:2] == pytest.approx([2.0, -0.5]), sysm.accepted
+    assert -8.0 in sysm.trials and -3.0 in sysm.trials
+
+
 @pytest.mark.parametrize("case", ["disabled"])
 def test_monotone_when_disabled(case):
     """With watchdog=False every accepted step lowers W."""

@@ -6,7 +6,9 @@ element Hessians are projected to PSD (a descent direction is guaranteed); once 
 is below `exact_below_N` the exact Hessian is used, for quadratic convergence. Steps that
 produce an undefined energy (an inverted element) are rejected by the line search. A full step
 may raise W once on probation (the watchdog, `SolverSettings.watchdog`): from rest under a large
-load the full Newton step overshoots in W yet converges in fewer iterations than the halved one.
+load the full Newton step overshoots in W yet converges in fewer iterations than the halved one,
+as long as it lands where the exact Hessian is used (a full step that presses a trunk deep into
+its brace does not, and is backtracked).
 """
 import logging
 import os
@@ -41,7 +43,8 @@ class SolverSettings:
     inner_max_iterations: int = 8
     # watchdog (Chamberlain et al. 1982): a full Newton step whose energy is defined is taken
     # even if W rises, provided the next step brings W below the full step's Armijo bound from
-    # the point before it; otherwise Newton goes back there and backtracks as usual
+    # the point before it; otherwise Newton goes back there and backtracks as usual. Only a
+    # full step that lands below `exact_below_N` (the exact Hessian's region) goes on probation
     watchdog: bool = True
 
     @classmethod
@@ -164,8 +167,9 @@ def _line_search(system, state, dx, E0, slope, r, s, relax, alpha=1.0, gradient_
     energy-only, except the first with `gradient_first` (near equilibrium the full step is
     taken, and its gradient, the next residual, costs less in the same evaluation).
 
-    `relax`: the full step is taken whenever its energy is defined, even if W rises (the
-    watchdog, Chamberlain et al. 1982: `solve` checks it one step later). Near equilibrium,
+    `relax`: the full step is taken whenever its energy is defined and it lands where the
+    Hessian is exact (`_lands_exact`), even if W rises (the watchdog, Chamberlain et al. 1982:
+    `solve` checks it one step later). Near equilibrium,
     where energy differences drown in round-off, a step that keeps W to machine precision and
     reduces the residual is accepted (``accepted`` True)."""
     trials = 0
@@ -175,7 +179,7 @@ def _line_search(system, state, dx, E0, slope, r, s, relax, alpha=1.0, gradient_
         trials += 1
         Et = ev_t.energy
         if np.isfinite(Et):
-            if Et <= E0 + s.armijo * alpha * slope or (relax and alpha == 1.0):
+            if Et <= E0 + s.armijo * alpha * slope or (relax and alpha == 1.0 and _lands_exact(ev_t, s)):
                 return trial, ev_t, alpha, trials, False
             if abs(Et - E0) <= 1e-12 * max(abs(E0), 1.0):
                 if not ev_t.has_gradient:
@@ -184,6 +188,14 @@ def _line_search(system, state, dx, E0, slope, r, s, relax, alpha=1.0, gradient_
                     return trial, ev_t, alpha, trials, True
         alpha *= 0.5
     return None, None, alpha, trials, False
+
+
+def _lands_exact(ev_t, s):
+    """A full step may go on probation (the watchdog) only if it lands where Newton keeps the
+    exact Hessian: its residual, known when the trial carries its gradient, below
+    `exact_below_N`. A full step that throws the state out of that region (a braced trunk
+    from rest: 10 N to 4,000 N, pressed deep into the brace) is backtracked as usual."""
+    return ev_t.has_gradient and float(np.max(np.abs(ev_t.grad))) < s.exact_below_N
 
 
 def _direction(system, ev, r, s, fac, r_failed, info, label):
