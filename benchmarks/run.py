@@ -32,8 +32,9 @@ The keys (ratios measured in one run; absolute figures beside them):
   a shared host would move the ratio by 15 %); each FD optimisation (4-200 s) runs once.
 * fd_over_adjoint_per_evaluation_P6/P12/P24/P48: the cost of one design evaluation (the
   equilibrium at a new design, warm from the previous one, and dL/dp) with FD gradients (fresh,
-  Eq. 11: P more solves) over that with the adjoint, S1 default mesh, K = 3, 6, 12, 24 heights
-  (P = 2K parameters), median of 3 evaluations each (`child_per_evaluation`);
+  Eq. 11: P more solves) over that with the adjoint (each at its optimiser tolerance:
+  `optimizer.tolerance_N` and `adjoint_tolerance_N`, L corrected for the residual), S1 default
+  mesh, K = 3, 6, 12, 24 heights (P = 2K parameters), median of 3 evaluations each (`child_per_evaluation`);
   fd_over_adjoint_per_parameter: the least-squares slope of that ratio against P, and
   fd_over_adjoint_per_evaluation_linearity its R² (1: exactly linear).
 * optimize_wall_s: `brace optimize sim.h5 --gradient adjoint` on S1 at the default settings
@@ -70,6 +71,7 @@ sys.path.insert(0, str(ROOT))
 from brace_cli.cli.testing import run_cli  # noqa: E402
 from brace_cli.design.objective import ReducedObjective  # noqa: E402
 from brace_cli.design.optimization import DesignProblem, optimize  # noqa: E402
+from brace_cli.design.problem import adjoint_tolerance  # noqa: E402
 from brace_cli.errors import BraceError  # noqa: E402
 from brace_cli.mechanics import newton  # noqa: E402
 from brace_cli.mechanics.hessian import Scatter  # noqa: E402
@@ -276,11 +278,11 @@ def child_per_evaluation(path, repeats=3):
         for method in ("adjoint", "fd"):
             p = p0 + 0.01 * span * rng.uniform(-1, 1, len(p0))
             start = rf.equilibrium.state
-            with Clock() as c:
+            with Clock() as c, adjoint_tolerance(rf, cfg["optimizer"], method):  # the optimiser's solves
                 L = rf(p)
                 state, ends = rf.point
                 if method == "adjoint":
-                    rf.derivative()
+                    rf.gradient(state, ends, corrected=True)
                 else:
                     DesignProblem(rf, "fd", g["fd_eps"], g["fd_scheme"], "fresh").fd_gradient(p, L, ends, state, start)
             times[method].append(c.cpu)

@@ -170,8 +170,10 @@ optimizer:
   epigraph_rtol: 0.0           # epigraph: also end when L fell by less than this (relative) in each of 2 iterations
   epigraph_rounds: 3           # epigraph: at most this many SLSQP runs (A grows when a new pair is the largest)
   epigraph_scale: 0.5          # epigraph: SLSQP's variables u = (p - p0)/(scale x bound width) (docs/objective.md)
-  tolerance_N: 1.0e-8          # Newton residual of the optimiser's solves: L's round-off (~4e-3 x residual/N,
-                               # relative) must stay far below ftol; one more Newton iteration than 1e-3 N
+  tolerance_N: 1.0e-8          # Newton residual of the optimiser's solves with finite differences: L's round-off
+                               # (~4e-3 x residual/N, relative) must stay far below ftol
+  adjoint_tolerance_N: 1.0e-4  # ... with the adjoint, which corrects L for the residual (error ~1e-12 relative
+                               # at 1e-4 N; docs/objective.md, "The optimisation loop")
 
 # the Cobb-force front of `brace pareto` (docs/objective.md, "The Pareto front")
 pareto:

@@ -150,17 +150,19 @@ def test_final_metrics_are_the_history_last_row(run, which):
 
 def test_history_starts_at_the_initial_design(run):
     """Row 0 is the equilibrium at /brace/design_initial solved from rest to the optimiser's
-    tolerance: what `simulate` of brace.h5 at that tolerance gives, exactly (the same solve); both
-    runs start there."""
+    tolerance (`adjoint_tolerance_N` with the adjoint, `tolerance_N` with FD): what `simulate` of
+    brace.h5 at that tolerance gives, exactly (the same solve); both runs start there. The
+    adjoint's L is corrected for the residual (docs/objective.md): `simulate`'s to 1e-6."""
     with h5py.File(run["opt"]) as f:
-        tol = yaml.safe_load(f.attrs["config_yaml"])["optimizer"]["tolerance_N"]
-    sim = bc.simulate(run["src"] / "brace.h5", overrides={"solver.tolerance_N": tol})
-    for which in ("opt", "fd"):
+        opt = yaml.safe_load(f.attrs["config_yaml"])["optimizer"]
+    for which, key in (("opt", "adjoint_tolerance_N"), ("fd", "tolerance_N")):
+        sim = bc.simulate(run["src"] / "brace.h5", overrides={"solver.tolerance_N": opt[key]})
         with h5py.File(run[which]) as f:
             h0 = f["optimization/history"][0]
             assert np.array_equal(f["brace/design_initial"][()], sim.design)
-        assert (h0[0], h0[1], h0[2]) == (sim.metrics["objective"], sim.metrics["cobb_deg"],
-                                         sim.metrics["total_force_N"]), which
+        assert (h0[1], h0[2]) == (sim.metrics["cobb_deg"], sim.metrics["total_force_N"]), which
+        L = sim.metrics["objective"]
+        assert h0[0] == (L if which == "fd" else pytest.approx(L, rel=1e-6)), which
 
 
 def test_simulate_at_the_optimum_reproduces_its_metrics(run):

@@ -2,6 +2,8 @@
 derivatives against closed forms and finite differences, the competing pairs, the direct
 derivatives against the adjoint and against independent solves, and the optimiser against
 L-BFGS-B where L is smooth (coarse S1, one curve)."""
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -246,3 +248,57 @@ def test_metric_carries_curvature_to_a_nearby_problem(coarse_rf):
     assert out["with"]["converged"] and abs(Lw - Lo) <= 3e-4 * abs(Lo), (Lw, Lo)
     assert out["with"]["evaluations"] <= out["without"]["evaluations"], \
         (out["with"]["evaluations"], out["without"]["evaluations"])
+
+
+def test_outputs_corrected_for_the_residual_to_second_order(coarse_rf):
+    """Near the equilibrium x* of a design (1e-10 N), at x = x* ⊕ ε d (d a random DoF direction,
+    ε = 1e-6 and 1e-7): L corrected by the adjoint-weighted residual (−vᵀg) and the epigraph's
+    outputs corrected by the Newton step (y + (∂y/∂x) δ) are off by O(ε²), the uncorrected ones
+    by O(ε): the correction removes at least 99 % of the error, and its own error falls about a
+    hundredfold with ε tenfold (rate 2)."""
+    rf = coarse_rf
+    p, _ = _design(rf, seed=4)
+    eq, saved = rf.equilibrium, rf.equilibrium.settings
+    try:
+        eq.settings = dataclasses.replace(saved, tolerance_N=1e-10)
+        x_ref, _ = eq.solve(p, state=rf.model.rest_state())
+    finally:
+        eq.settings = saved
+    prob = EpigraphProblem(rf, "adjoint", predict=False)
+    ends = rf.end_vertebrae(x_ref)
+    L_ref, y_ref = rf.value(x_ref, ends), prob._outputs(x_ref)
+    d = np.random.default_rng(5).normal(size=eq.evaluation(x_ref).grad.size)
+    err = []
+    for eps in (1e-6, 1e-7):
+        x = rf.model.system.apply(x_ref, eps * d / np.max(np.abs(d)))
+        L, L_c = rf.value(x, ends), rf.gradient(x, ends, corrected=True)[0]
+        y, y_c = prob._outputs(x), prob._direct(x, ends)[0]
+        e, e_c = abs(L - L_ref), abs(L_c - L_ref)
+        ey, ey_c = np.max(np.abs(y - y_ref)), np.max(np.abs(y_c - y_ref))
+        assert e > 1e-9 * abs(L_ref) and ey > 1e-9, (eps, e, ey)  # far enough to show anything
+        assert e_c <= 1e-2 * e and ey_c <= 1e-2 * ey, (eps, e, e_c, ey, ey_c)
+        err.append((e, e_c, ey, ey_c))
+    (e1, c1, ey1, cy1), (e2, c2, ey2, cy2) = err
+    assert 0.05 < e2 / e1 < 0.2 and 0.05 < ey2 / ey1 < 0.2, err  # first order uncorrected
+    assert c2 / c1 < 0.02 and cy2 / cy1 < 0.02, err  # second order corrected
+
+
+@pytest.mark.parametrize("cobb", ["epigraph", "fixed_ends"])
+def test_adjoint_tolerance_keeps_the_optimum_with_fewer_iterations(coarse_rf, cobb):
+    """The adjoint optimiser's solves at `adjoint_tolerance_N` 1e-4 N (L and the outputs
+    corrected for the residual) end at the optimum of solves at 1e-8 N (L to 1e-6 relative, the
+    same reason) in fewer Newton iterations; the equilibrium's own tolerance is back afterwards."""
+    rf = coarse_rf
+    b, eq = rf.model.brace, rf.equilibrium
+    opt = dict(pipeline_defaults()["optimizer"], cobb=cobb)
+    out = {}
+    for tol in (1e-8, 1e-4):
+        eq.start_from(rf.model.rest_state(), None)
+        n0 = eq.newton_iterations
+        res = optimize(rf, b["design_initial"], b["design_bounds"], "adjoint", dict(opt, adjoint_tolerance_N=tol))
+        assert eq.settings.tolerance_N == 1e-8 and 0 < eq.info.residual_N <= tol
+        out[tol] = (res, eq.newton_iterations - n0)
+    (tight, n_tight), (loose, n_loose) = out[1e-8], out[1e-4]
+    assert loose["reason"] == tight["reason"] and loose["converged"]
+    assert loose["last"][3] == pytest.approx(tight["last"][3], rel=1e-6)
+    assert n_loose < n_tight, (n_loose, n_tight)

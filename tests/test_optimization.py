@@ -9,6 +9,7 @@ from conftest import brace
 from brace_cli.design.objective import ReducedObjective
 from brace_cli.design.optimization import REASONS, DesignProblem, TooManyRejected, optimize
 from brace_cli.errors import ConvergenceError
+from brace_cli.mechanics.newton import SolverSettings
 from brace_cli.stages.engine import model_of
 
 
@@ -23,6 +24,7 @@ class FakeEquilibrium:
         self.starts = []
         self.p = None
         self.strict_start = False  # fail unless started from the last equilibrium
+        self.settings = SolverSettings()
 
     def solve(self, p=None, state=None):
         p = self.p if p is None else np.asarray(p, float)
@@ -67,6 +69,9 @@ class FakeReducedObjective:
 
     def derivative(self):
         return 2 * self.point[0]
+
+    def gradient(self, state, ends=None, corrected=False):
+        return float(state @ state), 2 * state  # an exact equilibrium: nothing to correct
 
     def metrics(self, state):
         return {"cobb_deg": 0.0, "total_force_N": 0.0}

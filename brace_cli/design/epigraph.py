@@ -88,19 +88,24 @@ class EpigraphProblem(DesignProblem):
         return np.concatenate([[Lr], frontal_tilt(ev.Y[self.q_sup]), frontal_tilt(ev.Y[self.q_inf])])
 
     def _direct(self, state, ends):
-        """(y, dy/dp (1 + 2 n_v, P), dx/dp) by the direct method (module doc)."""
+        """(y, dy/dp (1 + 2 n_v, P), dx/dp) by the direct method (module doc); y corrected for
+        the solve's residual by the Newton step δ to the equilibrium, y + (∂y/∂x) δ (error
+        O(residual²), mechanics/sensitivity.py)."""
         sysm, ev = self.rf.model.system, self.eq.evaluation(state)
         try:
-            S = state_sensitivity(sysm, ev)
+            S, step = state_sensitivity(sysm, ev, newton_step=True)
         except CholmodNotPositiveDefiniteError as exc:
             raise ConvergenceError(f"sensitivity: exact Hessian not positive definite at the equilibrium ({exc})") \
                 from None
         Lr, gLy, dLdp = self.rf.partials(ev, ends, self.rest_terms)
-        g_rest = dLdp + sysm.to_dofs(gLy, ev.frame) @ S
+        gLx = sysm.to_dofs(gLy, ev.frame)
+        X = np.column_stack([S, step])  # the design directions and the step, through ∂y/∂x alike
         q = np.concatenate([self.q_sup, self.q_inf])
         a, G = tilts_and_gradients(ev.Y[q])
-        dY = np.stack([sysm.tangent(S[:, k], ev.frame)[q] for k in range(S.shape[1])], axis=2)  # (2nv,3,P)
-        return np.concatenate([[Lr], a]), np.vstack([g_rest, np.einsum("ni,nip->np", G, dY)]), S
+        dY = np.stack([sysm.tangent(X[:, k], ev.frame)[q] for k in range(X.shape[1])], axis=2)  # (2nv,3,P+1)
+        da = np.einsum("ni,nip->np", G, dY)
+        y = np.concatenate([[Lr + gLx @ step], a + da[:, -1]])
+        return y, np.vstack([dLdp + gLx @ S, da[:, :-1]]), S
 
     def evaluate(self, p):
         """(y, dy/dp) at design p (cached); the DesignProblem's `last` and `predictor` updated.
@@ -141,6 +146,9 @@ class EpigraphProblem(DesignProblem):
         metrics = self.rf.metrics(state)
         nv, (i, j) = len(self.q_sup), ends
         d = y[1 + i] - y[1 + nv + j]
+        if self.method == "adjoint":  # L of the corrected outputs (`_direct`), also in the metrics
+            L = y[0] + self.cobb_part(abs(d) / self.psi0)[0]
+            metrics["objective"] = L
         s = 1.0 if d >= 0 else -1.0  # dL/dp with the largest pair's Cobb angle, as L-BFGS-B sees it
         g = J[0] + self.cobb_part(abs(d) / self.psi0)[1] * s * (J[1 + i] - J[1 + nv + j]) / self.psi0
         self.last = (p.copy(), state, metrics, L, g)

@@ -189,12 +189,17 @@ class ReducedObjective:
             self._add_gradient(ev, ends, name, slope, gLy, dLdp)
         return sum(t.fn(m[t.measure])[0] for t in terms), gLy, dLdp
 
-    def gradient(self, state, ends=None):
-        """(L, dL/dp) at an equilibrium `state` by the adjoint method."""
+    def gradient(self, state, ends=None, corrected=False):
+        """(L, dL/dp) at an equilibrium `state` by the adjoint method; with `corrected`, L with
+        the adjoint-weighted residual correction −vᵀg (mechanics/sensitivity.py): L at the exact
+        equilibrium to second order in `state`'s residual g, where L(state) is off to first order."""
         ends = self.end_vertebrae(state) if ends is None else ends
         sysm = self.model.system
         ev = self.equilibrium.evaluation(state)
         L, gLy, dLdp = self.partials(ev, ends)
+        if corrected:
+            g, dL = adjoint_gradient(sysm, ev, gLy, dLdp, correction=True)
+            return L + dL, g
         if sysm.n_parameters == 0:
             return L, np.zeros(0)
         return L, adjoint_gradient(sysm, ev, gLy, dLdp)

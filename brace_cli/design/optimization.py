@@ -16,7 +16,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from brace_cli.design.epigraph import optimize_epigraph
-from brace_cli.design.problem import DesignProblem, TooManyRejected
+from brace_cli.design.problem import DesignProblem, TooManyRejected, adjoint_tolerance
 from brace_cli.io.config import pipeline_defaults
 
 log = logging.getLogger("brace.optimize")
@@ -56,8 +56,14 @@ def optimize(rf, p0, bounds, method="adjoint", options=None, fd_eps=1e-4, fd_sch
     evaluation), solves, rejected, fd_retries, fd_flipped; scale (σ of the scaled variables) and
     hess_inv (L-BFGS-B's inverse Hessian in them, a LinearOperator; None if it stopped early)."""
     opt = options if options is not None else pipeline_defaults()["optimizer"]
-    if cobb_form(opt, method) == "epigraph":
-        return optimize_epigraph(rf, p0, bounds, method, opt, fd_eps, fd_scheme, fd_solve, on_step, metric)
+    with adjoint_tolerance(rf, opt, method):
+        if cobb_form(opt, method) == "epigraph":
+            return optimize_epigraph(rf, p0, bounds, method, opt, fd_eps, fd_scheme, fd_solve, on_step, metric)
+        return _optimize_lbfgsb(rf, p0, bounds, method, opt, fd_eps, fd_scheme, fd_solve, on_step)
+
+
+def _optimize_lbfgsb(rf, p0, bounds, method, opt, fd_eps, fd_scheme, fd_solve, on_step):
+    """`optimize` by L-BFGS-B on L (`optimizer.cobb fixed_ends`)."""
     prob = DesignProblem(rf, method, fd_eps, fd_scheme, fd_solve, predict=opt.get("predict", True))
     history = []
     t0 = time.perf_counter()

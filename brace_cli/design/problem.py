@@ -1,13 +1,32 @@
 """One design evaluation for an optimiser: L(p) and dL/dp (adjoint or finite differences),
 warm or predicted starts, rejected trials (`DesignProblem`; drivers in design/optimization.py
 and design/epigraph.py)."""
+import dataclasses
 import logging
+from contextlib import contextmanager
 
 import numpy as np
 
 from brace_cli.errors import ConvergenceError
 
 log = logging.getLogger("brace.optimize")
+
+
+@contextmanager
+def adjoint_tolerance(rf, options, method):
+    """Within the block, the solves of `rf` at Newton tolerance `optimizer.adjoint_tolerance_N`
+    when `method` is the adjoint (unchanged otherwise). The adjoint corrects L and the outputs
+    it differentiates for the residual (mechanics/sensitivity.py: error O(residual²)), so its
+    solves stop at a looser tolerance than `optimizer.tolerance_N`, which finite differences
+    need: their differences of independent solves cannot be corrected."""
+    eq, tol = rf.equilibrium, options.get("adjoint_tolerance_N") if method == "adjoint" else None
+    saved = eq.settings
+    if tol is not None:
+        eq.settings = dataclasses.replace(saved, tolerance_N=float(tol))
+    try:
+        yield
+    finally:
+        eq.settings = saved
 
 
 class TooManyRejected(ConvergenceError):
@@ -50,12 +69,16 @@ class DesignProblem:
         try:
             L = self._solve(p)  # the reduced objective at p: solve (warm), end vertebrae, L
             state, ends = self.rf.point
-            g = self.rf.derivative() if self.method == "adjoint" else self.fd_gradient(p, L, ends, state, start)
+            if self.method == "adjoint":  # L corrected for the solve's residual (adjoint_tolerance)
+                L, g = self.rf.gradient(state, ends, corrected=True)
+            else:
+                g = self.fd_gradient(p, L, ends, state, start)
         except ConvergenceError as exc:
             return self._reject(p, exc)
         if self.predict:
             self.predictor = self.eq.predictor(state)
         metrics = self.rf.metrics(state)
+        metrics["objective"] = L  # the L the optimiser sees (with the adjoint: corrected)
         self.last = (p.copy(), state, metrics, L, g)
         self.L_max = max(self.L_max, L)
         self.cache = {key: (L, g)}

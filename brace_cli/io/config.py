@@ -221,6 +221,7 @@ LIMITS = {
     "optimizer.gtol": (0.0, None, False, False, ""),
     "optimizer.ftol": (0.0, None, False, False, ""),
     "optimizer.tolerance_N": (0.0, 1e3, True, False, "N"),
+    "optimizer.adjoint_tolerance_N": (0.0, 1e3, True, False, "N"),
     "optimizer.epigraph_margin": (0.0, 1.0, True, False, ""),
     "optimizer.epigraph_ftol": (0.0, None, True, False, ""),
     "optimizer.epigraph_rtol": (0.0, 1.0, False, False, ""),

@@ -15,6 +15,12 @@ function L(x, p), with H v = (∂L/∂x)ᵀ (the adjoint), dL/dp = ∂L/∂p −
 (`adjoint_gradient`). H is the exact Hessian; the adjoint solve is conjugate gradients
 preconditioned with the last factorisation (`newton.Factorizer.solve_near`), so it costs about
 one assembly and a few back-substitutions.
+
+A state x solved to a residual g ≠ 0 is one Newton step δ = −H⁻¹g from the equilibrium x*
+(to second order), so L(x*) = L(x) + (∂L/∂x) δ + O(‖g‖²) = L(x) − vᵀg + O(‖g‖²): the adjoint-
+weighted residual correction (Pierce & Giles 2000), free once v is known (`adjoint_gradient`
+with `correction`), and for many outputs at once through δ (`state_sensitivity` with
+`newton_step`).
 """
 import numpy as np
 
@@ -111,19 +117,26 @@ def _exact_hessian(system, ev):
     return H
 
 
-def state_sensitivity(system, ev):
+def state_sensitivity(system, ev, newton_step=False):
     """dx/dp (n, P) at the equilibrium of evaluation `ev`: H dx/dp = −∂g/∂p, with the exact
-    Hessian (one factorisation, P back-substitutions). Raises CholmodNotPositiveDefiniteError
-    if H is not positive definite."""
+    Hessian (one factorisation, P back-substitutions); with `newton_step` also δ = −H⁻¹g (n,),
+    the step from ev's state to the equilibrium (module doc), in the same solve. Raises
+    CholmodNotPositiveDefiniteError if H is not positive definite."""
     H = _exact_hessian(system, ev)
     F = system.factorizer.factor(H)
-    return -F(force_parameter_jacobian(system, ev))
+    J = force_parameter_jacobian(system, ev)
+    if not newton_step:
+        return -F(J)
+    X = -F(np.column_stack([J, ev.grad]))
+    return X[:, :-1], X[:, -1]
 
 
-def adjoint_gradient(system, ev, gLy, dLdp):
+def adjoint_gradient(system, ev, gLy, dLdp, correction=False):
     """dL/dp (P,) of a function L(x, p) of the equilibrium of evaluation `ev`: gLy (nq,3) its
-    quantity-space gradient ∂L/∂y, dLdp (P,) its partial ∂L/∂p at fixed DoFs."""
-    if system.n_parameters == 0:
+    quantity-space gradient ∂L/∂y, dLdp (P,) its partial ∂L/∂p at fixed DoFs. With
+    `correction`: (dL/dp, −vᵀg), the second term L(x*) − L(x) to second order in ev's residual g
+    (module doc)."""
+    if system.n_parameters == 0 and not correction:
         return np.zeros(0)
     gLx = system.to_dofs(gLy, ev.frame)
     H = _exact_hessian(system, ev)
@@ -131,4 +144,5 @@ def adjoint_gradient(system, ev, gLy, dLdp):
         v = system.factorizer.solve_near(H, gLx)
     except CholmodNotPositiveDefiniteError as exc:
         raise ConvergenceError(f"adjoint: exact Hessian not positive definite at the equilibrium ({exc})") from None
-    return dLdp - mixed_parameter_product(system, ev, v)
+    g = dLdp - mixed_parameter_product(system, ev, v) if system.n_parameters else np.zeros(0)
+    return (g, -float(v @ ev.grad)) if correction else g
