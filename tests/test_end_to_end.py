@@ -176,6 +176,20 @@ def test_simulate_at_the_optimum_reproduces_its_metrics(run):
     assert again["total_force_N"] == pytest.approx(m["total_force_N"], rel=1e-4)
 
 
+def test_adjoint_optimum_objective_is_corrected_for_the_residual(run):
+    """The adjoint optimiser's solves stop at `optimizer.adjoint_tolerance_N` and its L is
+    corrected for the residual (docs/objective.md): /metrics@objective equals L at the tight
+    equilibrium of the same design (1e-10 N) to 1e-10, where the stored state, its residual
+    above 1e-7 N, is off to first order."""
+    m = attrs(run["opt"])
+    with h5py.File(run["opt"]) as f:
+        design = f["optimization/design"][()]
+        tol = yaml.safe_load(f.attrs["config_yaml"])["optimizer"]["adjoint_tolerance_N"]
+    assert 1e-7 < m["residual_N"] <= tol
+    tight = bc.simulate(run["src"] / "brace.h5", design=design, overrides={"solver.tolerance_N": 1e-10}).metrics
+    assert m["objective"] == pytest.approx(tight["objective"], rel=1e-10)
+
+
 # ----------------------------------------------------------------------------------- figures
 
 @pytest.fixture(scope="module")

@@ -287,7 +287,9 @@ def test_outputs_corrected_for_the_residual_to_second_order(coarse_rf):
 def test_adjoint_tolerance_keeps_the_optimum_with_fewer_iterations(coarse_rf, cobb):
     """The adjoint optimiser's solves at `adjoint_tolerance_N` 1e-4 N (L and the outputs
     corrected for the residual) end at the optimum of solves at 1e-8 N (L to 1e-6 relative, the
-    same reason) in fewer Newton iterations; the equilibrium's own tolerance is back afterwards."""
+    same reason) in fewer Newton iterations; the equilibrium's own tolerance is back afterwards;
+    the result's L is L at its design's exact equilibrium (1e-10 N) to 1e-11, the stored
+    state's own L a hundred times farther."""
     rf = coarse_rf
     b, eq = rf.model.brace, rf.equilibrium
     opt = dict(pipeline_defaults()["optimizer"], cobb=cobb)
@@ -302,3 +304,14 @@ def test_adjoint_tolerance_keeps_the_optimum_with_fewer_iterations(coarse_rf, co
     assert loose["reason"] == tight["reason"] and loose["converged"]
     assert loose["last"][3] == pytest.approx(tight["last"][3], rel=1e-6)
     assert n_loose < n_tight, (n_loose, n_tight)
+    # the loose result's L is its design's L at the exact equilibrium (corrected), its state's is not
+    p, state = loose["last"][0], loose["last"][1]
+    r = float(np.max(np.abs(eq.evaluation(state).grad)))
+    L_state = rf.value(state, rf.end_vertebrae(state))
+    eq.settings = dataclasses.replace(eq.settings, tolerance_N=1e-10)
+    try:
+        exact = rf(p, start=state)
+    finally:
+        eq.settings = dataclasses.replace(eq.settings, tolerance_N=1e-8)
+    assert loose["last"][3] == pytest.approx(exact, rel=1e-11)
+    assert r > 1e-8 and abs(L_state - exact) > 1e2 * abs(loose["last"][3] - exact), (r, L_state, exact)

@@ -167,13 +167,18 @@ def test_total_force_and_contact_energy(stage_file):
 def test_objective_value(stage_file):
     """L = (Ψ/Ψ0)² + λ·2k_c·W_contact with Ψ, Ψ0, λ, W_contact all recomputed. The contact part is
     a sizeable share of L here (so a wrong λ or k_c shows), and the two parts are each checked by
-    the tests above."""
+    the tests above. An adjoint optimisation's L is corrected for its state's residual (≤
+    `optimizer.adjoint_tolerance_N`; docs/objective.md), so it differs from L of the stored state
+    to first order in that residual (~4e-3 × residual/N relative)."""
     r = recomputed(stage_file)
     lam, k_c = lambda_rule(r["cfg"]["objective"]), r["cfg"]["contact"]["k_contact_N_per_m3"]
     cobb_part = (r["braced"][0] / r["rest"][0]) ** 2
     contact_part = lam * 2 * k_c * r["W_contact"]
     assert contact_part > 0.01 * cobb_part
-    assert r["metrics"]["objective"] == pytest.approx(cobb_part + contact_part, rel=SUM_RTOL)
+    with h5py.File(stage_file) as f:
+        corrected = "optimization" in f and f["optimization"].attrs["gradient"] == "adjoint"
+    rel = 1e-2 * r["cfg"]["optimizer"]["adjoint_tolerance_N"] if corrected else SUM_RTOL
+    assert r["metrics"]["objective"] == pytest.approx(cobb_part + contact_part, rel=rel)
 
 
 def test_stored_gradient_against_central_differences(coarse_s1, coarse_s1_gradcheck):

@@ -23,6 +23,7 @@ import numpy as np
 from brace_cli.design.objective import Objective
 from brace_cli.design.objective_terms import Term, augmented_lagrangian, linear
 from brace_cli.design.optimization import optimize
+from brace_cli.design.problem import adjoint_tolerance
 from brace_cli.errors import ConvergenceError
 
 log = logging.getLogger("brace.pareto")
@@ -47,6 +48,11 @@ def lambda_front(rf, p0, bounds, lambdas, options, on_point=None, start=0, start
     predictor of `predicted_design` when that lowers the new L, the epigraph form's SLSQP started
     from the neighbour's estimate of the Lagrangian Hessian (`metric`) instead of the identity.
     Then `neighbour_pass`, until nothing changes (at most `passes` times)."""
+    with adjoint_tolerance(rf, options, "adjoint"):  # the neighbour pass's solves too
+        return _lambda_front(rf, p0, bounds, lambdas, options, on_point, start, start_options, passes)
+
+
+def _lambda_front(rf, p0, bounds, lambdas, options, on_point, start, start_options, passes):
     rows, p, res, res_start = {}, np.asarray(p0, float), None, None
     for leg in ([start, *range(start - 1, -1, -1)], range(start + 1, len(lambdas))):
         if start in rows:  # the second leg starts again from λ[start]'s optimum

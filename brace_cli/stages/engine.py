@@ -95,7 +95,8 @@ def equilibrium(trunk, brace, cfg, design=None, with_gradient=False, source="sta
 
 
 def optimizer_settings(cfg):
-    """Newton's settings for the optimiser's solves: the solver's, at `optimizer.tolerance_N`."""
+    """Newton's settings for the optimiser's solves: the solver's, at `optimizer.tolerance_N`
+    (`optimize` runs the adjoint's at `optimizer.adjoint_tolerance_N`: design/problem.py)."""
     return SolverSettings.from_config(dict(cfg["solver"], tolerance_N=cfg["optimizer"]["tolerance_N"]))
 
 
@@ -226,6 +227,7 @@ def pareto(trunk, brace, cfg, factors, points, constraints=(), source="stage", o
     model.set_design(best["design"])
     rf.equilibrium.evaluation(best["state"])
     metrics = rf.metrics(best["state"])
+    metrics["objective"] = rf.gradient(best["state"], corrected=True)[0]  # as the optimiser's (docs/objective.md)
     metrics["newton_iterations"] = 0
     metrics["residual_N"] = float(np.max(np.abs(rf.equilibrium.evaluation(best["state"]).grad)))
     record = state_record(model, best["state"], rf.contact_record())
