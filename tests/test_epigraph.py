@@ -2,8 +2,6 @@
 derivatives against closed forms and finite differences, the competing pairs, the direct
 derivatives against the adjoint and against independent solves, and the optimiser against
 L-BFGS-B where L is smooth (coarse S1, one curve)."""
-import dataclasses
-
 import numpy as np
 import pytest
 
@@ -11,6 +9,7 @@ from brace_cli.anatomy.cobb import tilts_and_gradients
 from brace_cli.design.epigraph import EpigraphProblem, competing_pairs, conditioned, damped_bfgs
 from brace_cli.design.objective import Objective, ReducedObjective
 from brace_cli.design.optimization import REASONS, DesignProblem, cobb_form, optimize
+from brace_cli.design.problem import adjoint_tolerance
 from brace_cli.errors import InputError
 from brace_cli.io.config import pipeline_defaults
 from brace_cli.stages.engine import model_of
@@ -258,12 +257,9 @@ def test_outputs_corrected_for_the_residual_to_second_order(coarse_rf):
     hundredfold with ε tenfold (rate 2)."""
     rf = coarse_rf
     p, _ = _design(rf, seed=4)
-    eq, saved = rf.equilibrium, rf.equilibrium.settings
-    try:
-        eq.settings = dataclasses.replace(saved, tolerance_N=1e-10)
+    eq = rf.equilibrium
+    with adjoint_tolerance(rf, {"adjoint_tolerance_N": 1e-10}, "adjoint"):
         x_ref, _ = eq.solve(p, state=rf.model.rest_state())
-    finally:
-        eq.settings = saved
     prob = EpigraphProblem(rf, "adjoint", predict=False)
     ends = rf.end_vertebrae(x_ref)
     L_ref, y_ref = rf.value(x_ref, ends), prob._outputs(x_ref)
@@ -308,10 +304,7 @@ def test_adjoint_tolerance_keeps_the_optimum_with_fewer_iterations(coarse_rf, co
     p, state = loose["last"][0], loose["last"][1]
     r = float(np.max(np.abs(eq.evaluation(state).grad)))
     L_state = rf.value(state, rf.end_vertebrae(state))
-    eq.settings = dataclasses.replace(eq.settings, tolerance_N=1e-10)
-    try:
+    with adjoint_tolerance(rf, {"adjoint_tolerance_N": 1e-10}, "adjoint"):
         exact = rf(p, start=state)
-    finally:
-        eq.settings = dataclasses.replace(eq.settings, tolerance_N=1e-8)
     assert loose["last"][3] == pytest.approx(exact, rel=1e-11)
     assert r > 1e-8 and abs(L_state - exact) > 1e2 * abs(loose["last"][3] - exact), (r, L_state, exact)

@@ -146,11 +146,12 @@ class EpigraphProblem(DesignProblem):
         metrics = self.rf.metrics(state)
         nv, (i, j) = len(self.q_sup), ends
         d = y[1 + i] - y[1 + nv + j]
+        c, dc = self.cobb_part(abs(d) / self.psi0)
         if self.method == "adjoint":  # L of the corrected outputs (`_direct`), also in the metrics
-            L = y[0] + self.cobb_part(abs(d) / self.psi0)[0]
+            L = y[0] + c
             metrics["objective"] = L
         s = 1.0 if d >= 0 else -1.0  # dL/dp with the largest pair's Cobb angle, as L-BFGS-B sees it
-        g = J[0] + self.cobb_part(abs(d) / self.psi0)[1] * s * (J[1 + i] - J[1 + nv + j]) / self.psi0
+        g = J[0] + dc * s * (J[1 + i] - J[1 + nv + j]) / self.psi0
         self.last = (p.copy(), state, metrics, L, g)
         self.L_max, self.Lr_max = max(self.L_max, L), max(self.Lr_max, y[0])
         self.pieces = (y, J)
